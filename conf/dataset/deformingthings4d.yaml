@@ -1,0 +1,29 @@
+# DeformingThings4D animals: point data_dir at the folder that holds animals/<id>_<action>/<id>_<action>.anime
+# (e.g. `dataset.data_dir=/data/DeformingThings4D`). Paper preprocessing: 16 frames sampled evenly,
+# 4,096 vertices, 200,000 uniform + 2 x 100,000 near-surface SDF samples of frame 0, 2,048 condition points.
+name: deformingthings4d
+format: anime
+data_dir: ${oc.env:DT4D_ROOT,data/DeformingThings4D}
+cache_dir: ${dataset.data_dir}/../cache/deformingthings4d
+generate: null
+preprocess:
+  num_frames: 16
+  frame_sampling: even
+  num_vertices: 4096
+  num_uniform: 200000
+  num_surface: 100000
+  surface_noise_std: [0.01, 0.001]
+  sdf_all_frames: false
+  num_condition_points: 2048
+  num_input_points: 300
+  num_occupancy_points: 10000
+split:
+  train: 0.8
+  val: 0.05
+  test: 0.15
+  group_by: sequence
+preprocess_workers: 8
+batch_size: 4
+num_workers: 4
+sdf_points_per_item: 16384
+occupancy_points_per_item: 4096

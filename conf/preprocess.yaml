@@ -1,0 +1,14 @@
+# Root of `python -m fourd.data.preprocess`: generate (synthetic data only, when its folder is empty),
+# preprocess into the cache, write the split and a preview strip into the run folder.
+defaults:
+  - preprocess_schema
+  - dataset: synthetic
+  - task: unconditional
+  - _self_
+
+hydra:
+  run:
+    dir: ${output_dir}/preprocess/${dataset.name}/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: ${output_dir}/multirun/preprocess/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra:job.num}

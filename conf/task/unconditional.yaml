@@ -1,0 +1,2 @@
+name: unconditional
+condition: none

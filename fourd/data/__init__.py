@@ -1,0 +1,1 @@
+"""Data: dataset formats, the synthetic generator, preprocessing + cache, the shared DataModule."""

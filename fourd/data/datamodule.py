@@ -1,0 +1,167 @@
+"""`FourDDataModule`: the one LightningDataModule of every stage, over the preprocessing cache.
+
+A batch is a dict with fixed keys (B items, T frames); each stage reads the keys it needs:
+
+=====================  ======================  ======================================================================
+key                    shape / dtype           read by
+=====================  ======================  ======================================================================
+``sdf_points``         (B, P, 3) float32       SDF representation: query points of frame 0 (P = sdf_points_per_item)
+``sdf_values``         (B, P) float32          ... their signed distances (negative inside)
+``vertices``           (B, T, V, 3) float32    both representations: V sampled vertices, same indices in every frame
+``times``              (B, T) float32          deformation representation: frame times in [0, 1]
+``condition_points``   (B, C, 3) float32       point-cloud-conditional generation: surface points of frame 0
+``input_points``       (B, T, I, 3) float32    completion: the same noisy surface points in every frame
+``occupancy_points``   (B, T, Q, 3) float32    completion / validation IoU: uniform points per frame
+``occupancy``          (B, T, Q) float32       ... 1 inside, 0 outside
+``index``              (B,) int64              item index within its split (``dataset.get_mesh(index)``)
+``name``               list of B str           item name
+=====================  ======================  ======================================================================
+
+With ``preprocess.sdf_all_frames`` the SDF keys gain a frame axis: (B, T, P, 3) and (B, T, P). Training draws a new
+random subset of SDF and occupancy points at every access; validation and test use a fixed subset per item.
+"""
+
+from __future__ import annotations
+
+import json
+import zlib
+from pathlib import Path
+from typing import Dict, List, Optional
+
+import lightning as L
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, Dataset
+
+from fourd.data.formats import MeshSequence
+from fourd.data.preprocess import as_dataset_config, cache_root, load_item, load_or_make_split, preprocess_dataset
+
+SPLITS = ("train", "val", "test")
+
+
+class FourDDataset(Dataset):
+    """Items of one split of a preprocessed cache (see the module docstring for the keys)."""
+
+    def __init__(self, items_dir, names: List[str], *, sdf_points: int, occupancy_points: int, train: bool, seed: int = 0):
+        self.items_dir = Path(items_dir)
+        self.names = list(names)
+        self.sdf_points = sdf_points
+        self.occupancy_points = occupancy_points
+        self.train = train
+        self.seed = seed
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+    def path(self, index: int) -> Path:
+        return self.items_dir / f"{self.names[index]}.npz"
+
+    def _rng(self, index: int) -> np.random.Generator:
+        if self.train:  # a fresh draw each access, different in every DataLoader worker
+            return np.random.default_rng([self.seed, index, int(torch.randint(0, 2**31 - 1, (1,)))])
+        return np.random.default_rng([self.seed, zlib.crc32(self.names[index].encode())])
+
+    @staticmethod
+    def _subset(n: int, k: int, rng: np.random.Generator) -> np.ndarray:
+        return rng.choice(n, size=k, replace=n < k)
+
+    def __getitem__(self, index: int) -> Dict[str, object]:
+        item = load_item(self.path(index))
+        rng = self._rng(index)
+        vi = item["vertex_indices"]
+        sdf_p, sdf_v = item["sdf_points"], item["sdf_values"]  # (S, P, 3), (S, P)
+        sel = self._subset(sdf_p.shape[1], self.sdf_points, rng)
+        sdf_p, sdf_v = sdf_p[:, sel], sdf_v[:, sel]
+        if sdf_p.shape[0] == 1:
+            sdf_p, sdf_v = sdf_p[0], sdf_v[0]
+        occ_sel = self._subset(item["occupancy_points"].shape[1], self.occupancy_points, rng)
+        return {
+            "sdf_points": torch.from_numpy(np.ascontiguousarray(sdf_p)),
+            "sdf_values": torch.from_numpy(np.ascontiguousarray(sdf_v)),
+            "vertices": torch.from_numpy(np.ascontiguousarray(item["mesh_vertices"][:, vi])),
+            "times": torch.from_numpy(item["times"]),
+            "condition_points": torch.from_numpy(item["condition_points"]),
+            "input_points": torch.from_numpy(item["input_points"]),
+            "occupancy_points": torch.from_numpy(np.ascontiguousarray(item["occupancy_points"][:, occ_sel])),
+            "occupancy": torch.from_numpy(item["occupancy"][:, occ_sel].astype(np.float32)),
+            "index": index,
+            "name": self.names[index],
+        }
+
+    def get_mesh(self, index: int) -> MeshSequence:
+        """The full normalised mesh sequence of item ``index`` (every vertex, the shared faces)."""
+        item = load_item(self.path(index), ["mesh_vertices", "faces"])
+        return MeshSequence(item["mesh_vertices"], item["faces"])
+
+    def get_arrays(self, index: int) -> Dict[str, np.ndarray]:
+        """Every cached array of item ``index``, unsubsampled."""
+        return load_item(self.path(index))
+
+
+class FourDDataModule(L.LightningDataModule):
+    """Builds the split datasets of one dataset config; preprocesses (and generates synthetic data) when missing.
+
+    ``dataset``: a `fourd.config.DatasetConfig`, or a DictConfig / dict with its keys.
+    """
+
+    def __init__(self, dataset, *, seed: int = 0, progress: bool = True):
+        super().__init__()
+        self.cfg = as_dataset_config(dataset)
+        self.seed = seed
+        self.progress = progress
+        self.datasets: Dict[str, FourDDataset] = {}
+
+    @property
+    def cache_dir(self) -> Path:
+        return cache_root(self.cfg)
+
+    def prepare_data(self) -> None:
+        preprocess_dataset(self.cfg, progress=self.progress)
+
+    def setup(self, stage: Optional[str] = None) -> None:
+        if self.datasets:
+            return
+        root = self.cache_dir
+        if not (root / "index.json").exists():
+            preprocess_dataset(self.cfg, progress=self.progress)
+        index = json.loads((root / "index.json").read_text())
+        split = load_or_make_split(self.cfg, index)
+        items = {s["name"]: s["items"] for s in index["sequences"]}
+        for part in SPLITS:
+            names = [i for seq in split[part] for i in items[seq]]
+            self.datasets[part] = FourDDataset(
+                root / "items",
+                names,
+                sdf_points=self.cfg.sdf_points_per_item,
+                occupancy_points=self.cfg.occupancy_points_per_item,
+                train=part == "train",
+                seed=self.seed,
+            )
+
+    def dataset(self, split: str) -> FourDDataset:
+        if split not in SPLITS:
+            raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
+        self.setup()
+        return self.datasets[split]
+
+    def _loader(self, split: str, shuffle: bool) -> DataLoader:
+        ds = self.dataset(split)
+        if len(ds) == 0:
+            raise ValueError(f"the {split!r} split of dataset {self.cfg.name!r} is empty ({self.cfg.cache_dir}/split.json)")
+        return DataLoader(
+            ds,
+            batch_size=self.cfg.batch_size,
+            shuffle=shuffle,
+            num_workers=self.cfg.num_workers,
+            persistent_workers=self.cfg.num_workers > 0,
+            drop_last=False,
+        )
+
+    def train_dataloader(self) -> DataLoader:
+        return self._loader("train", True)
+
+    def val_dataloader(self) -> DataLoader:
+        return self._loader("val", False)
+
+    def test_dataloader(self) -> DataLoader:
+        return self._loader("test", False)

@@ -1,0 +1,93 @@
+"""Shared fixtures: small raw datasets in both real formats, tiny dataset configs, Hydra composition."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from fourd.data.formats import MeshSequence, write_anime, write_dfaust
+
+CONF_DIR = str(Path(__file__).resolve().parents[1] / "conf")
+
+TINY_PREPROCESS = dict(
+    num_vertices=256,
+    num_uniform=2000,
+    num_surface=1000,
+    num_condition_points=512,
+    num_input_points=64,
+    num_occupancy_points=1024,
+)
+
+
+def moving_shape(kind: str, T: int, seed: int) -> MeshSequence:
+    """A closed mesh that translates, spins and breathes over T frames."""
+    rng = np.random.default_rng(seed)
+    if kind == "sphere":
+        mesh = trimesh.creation.icosphere(subdivisions=2, radius=0.3 + 0.1 * rng.random())
+    elif kind == "box":
+        mesh = trimesh.creation.box(extents=rng.uniform(0.2, 0.6, 3)).subdivide().subdivide()
+    else:
+        mesh = trimesh.creation.annulus(r_min=0.1, r_max=0.3, height=0.2)
+    v0 = np.asarray(mesh.vertices, np.float64)
+    frames = []
+    for t in np.linspace(0, 1, T):
+        a = 0.8 * t
+        rot = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+        frames.append((v0 * (1 + 0.1 * np.sin(4 * t))) @ rot.T + np.array([t, 0.2 * t, 0]))
+    return MeshSequence(np.stack(frames).astype(np.float32), np.asarray(mesh.faces))
+
+
+def write_anime_dataset(root: Path, count: int = 8, T: int = 20) -> Path:
+    kinds = ["sphere", "box", "ring"]
+    for i in range(count):
+        name = f"{kinds[i % 3]}{i // 3:02d}_move{i % 2}"
+        write_anime(root / "animals" / name / f"{name}.anime", moving_shape(kinds[i % 3], T + i, i))
+    return root
+
+
+def write_dfaust_dataset(root: Path, subjects=(50002, 50004, 50007), motions=("walk", "jump"), T: int = 40) -> Path:
+    seqs = {}
+    for s, subject in enumerate(subjects):
+        for m, motion in enumerate(motions):
+            seqs[f"{subject}_{motion}"] = moving_shape("sphere", T, 0)  # one face list, as in D-FAUST
+            seqs[f"{subject}_{motion}"].vertices *= 1 + 0.05 * (s + m)
+    write_dfaust(root / "registrations.hdf5", seqs)
+    return root
+
+
+@pytest.fixture(scope="session")
+def anime_dir(tmp_path_factory) -> Path:
+    return write_anime_dataset(tmp_path_factory.mktemp("anime"))
+
+
+@pytest.fixture(scope="session")
+def dfaust_dir(tmp_path_factory) -> Path:
+    return write_dfaust_dataset(tmp_path_factory.mktemp("dfaust"))
+
+
+def dataset_config(name: str, fmt: str, data_dir, cache_dir, **preprocess) -> dict:
+    pre = dict(TINY_PREPROCESS, **preprocess)
+    if fmt == "dfaust":
+        pre = dict(dict(num_frames=17, frame_sampling="window", window_stride=17), **pre)
+    return dict(
+        name=name, format=fmt, data_dir=str(data_dir), cache_dir=str(cache_dir), preprocess=pre,
+        preprocess_workers=1, batch_size=2, sdf_points_per_item=512, occupancy_points_per_item=256,
+    )
+
+
+@pytest.fixture
+def compose():
+    """compose(config_name, overrides) -> DictConfig through Hydra's compose API (the command-line code path)."""
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+
+    import fourd.config  # noqa: F401
+
+    def _compose(config_name: str, overrides=()):
+        with initialize_config_dir(CONF_DIR, version_base="1.3"):
+            return hydra_compose(config_name, overrides=list(overrides))
+
+    return _compose

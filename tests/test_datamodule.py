@@ -1,0 +1,85 @@
+"""FourDDataModule yields the documented keys and shapes for every dataset x task, through the Hydra configs."""
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import TINY_PREPROCESS
+from fourd.data.datamodule import FourDDataModule
+
+DATASETS = ["synthetic", "synthetic_humans", "deformingthings4d", "dfaust"]
+TASKS = ["unconditional", "pointcloud_conditional", "completion"]
+
+
+@pytest.fixture(scope="module")
+def synthetic_dir(tmp_path_factory):
+    return tmp_path_factory.mktemp("synthetic")
+
+
+def overrides_for(dataset, tmp, anime_dir, dfaust_dir, synthetic_dir):
+    data_dir = {"deformingthings4d": anime_dir, "dfaust": dfaust_dir}.get(dataset, synthetic_dir)
+    over = [f"dataset={dataset}", f"dataset.data_dir={data_dir}", f"dataset.cache_dir={tmp / dataset}",
+            "dataset.batch_size=2", "dataset.num_workers=0", "dataset.preprocess_workers=1",
+            "dataset.sdf_points_per_item=300", "dataset.occupancy_points_per_item=200"]
+    over += [f"dataset.preprocess.{k}={v}" for k, v in TINY_PREPROCESS.items()]
+    if dataset.startswith("synthetic"):
+        over += ["dataset.generate.preset=tiny"]
+    return over
+
+
+@pytest.mark.parametrize("dataset", DATASETS)
+def test_batches_for_every_dataset_and_task(compose, tmp_path_factory, anime_dir, dfaust_dir, synthetic_dir, dataset):
+    tmp = tmp_path_factory.mktemp("cache")
+    for task in TASKS:
+        cfg = compose("preprocess", overrides_for(dataset, tmp, anime_dir, dfaust_dir, synthetic_dir) + [f"task={task}"])
+        dm = FourDDataModule(cfg.dataset, progress=False)
+        dm.prepare_data()
+        dm.setup("fit")
+        sizes = {k: len(dm.dataset(k)) for k in ("train", "val", "test")}
+        assert sizes["train"] > 0 and sizes["val"] > 0 and sizes["test"] > 0, sizes
+        batch = next(iter(dm.train_dataloader()))
+        T = cfg.dataset.preprocess.num_frames
+        B = 2
+        expected = {
+            "sdf_points": (B, 300, 3),
+            "sdf_values": (B, 300),
+            "vertices": (B, T, TINY_PREPROCESS["num_vertices"], 3),
+            "times": (B, T),
+            "condition_points": (B, TINY_PREPROCESS["num_condition_points"], 3),
+            "input_points": (B, T, TINY_PREPROCESS["num_input_points"], 3),
+            "occupancy_points": (B, T, 200, 3),
+            "occupancy": (B, T, 200),
+        }
+        for key, shape in expected.items():
+            assert tuple(batch[key].shape) == shape, (dataset, task, key, tuple(batch[key].shape))
+            assert batch[key].dtype == torch.float32
+        assert batch["index"].shape == (B,) and len(batch["name"]) == B
+        assert torch.all(batch["times"][:, 0] == 0) and torch.allclose(batch["times"][:, -1], torch.ones(B))
+        assert batch["vertices"].abs().max() <= 0.5
+        mesh = dm.dataset("train").get_mesh(int(batch["index"][0]))
+        assert mesh.num_frames == T and mesh.faces.shape[1] == 3
+
+
+def test_train_draws_change_val_draws_fixed(compose, tmp_path, anime_dir, dfaust_dir, synthetic_dir):
+    cfg = compose("preprocess", overrides_for("deformingthings4d", tmp_path, anime_dir, dfaust_dir, synthetic_dir))
+    dm = FourDDataModule(cfg.dataset, progress=False)
+    dm.setup()
+    train, val = dm.dataset("train"), dm.dataset("val")
+    assert not torch.equal(train[0]["sdf_points"], train[0]["sdf_points"])
+    assert torch.equal(val[0]["sdf_points"], val[0]["sdf_points"])
+    # SDF subsets are consistent pairs of points and values
+    full = train.get_arrays(0)
+    item = train[0]
+    lookup = {tuple(p): v for p, v in zip(full["sdf_points"][0].tolist(), full["sdf_values"][0].tolist())}
+    for p, v in zip(item["sdf_points"].tolist()[:50], item["sdf_values"].tolist()[:50]):
+        assert lookup[tuple(p)] == pytest.approx(v)
+    # vertices are the sampled vertex indices of the full mesh
+    np.testing.assert_array_equal(item["vertices"].numpy(), full["mesh_vertices"][:, full["vertex_indices"]])
+
+
+def test_typo_in_dataset_key_is_an_error(compose):
+    from hydra.errors import ConfigCompositionException
+
+    for typo in ("dataset.batchsize=3", "dataset.preprocess.num_frame=3", "task.conditon=none"):
+        with pytest.raises(ConfigCompositionException, match=typo.split("=")[0]):
+            compose("preprocess", [typo])
