@@ -1,0 +1,252 @@
+"""Neural deformation representation (paper Sec. 3.1, "Neural deformation representation").
+
+Three modules:
+
+* skinning predictor ``g_skin``: tri-plane PointNet on V^0, planes sampled at the vertices, a dense
+  per-point classifier, softmax over K parts -> weights W (B, N, K); part centres C (Eq. 2).
+* motion encoder ``g_m``: a tri-plane PointNet per frame, planes sampled at the K centres, a GRU over the
+  T frames; its last hidden state is the motion feature m (B, K, D).
+* transformation decoder ``g_trans``: MLP on concat(m_k, t) -> 7-vector per part and time.
+
+Vertices then move by skinning (Eq. 3): ``V^t_n = sum_k W_{n,k} (R(q_k^t)(V^0_n - c_k) + t_k^t)``.
+The decoder predicts the translation as ``c_k + delta`` and the quaternion as ``(1, 0, 0, 0) + dq``, both
+with near-zero initial residuals, so an untrained network starts at the identity motion.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+from fourd.nn.shape import SDFDecoder
+from fourd.nn.triplane import TriplanePointNetEncoder, make_activation
+from fourd.ops.lbs import skin
+from fourd.ops.triplane import sample_planes
+
+__all__ = ["DeformationNet", "part_centers", "correspondence_loss"]
+
+
+def part_centers(vertices: Tensor, weights: Tensor, *, eps: float = 1e-8) -> Tensor:
+    """Skinning-weighted part centres, the paper's Eq. 2: ``C_k = sum_n W_{n,k} V_n / sum_n W_{n,k}``.
+
+    Args:
+        vertices: (B, N, 3) float V^0.
+        weights: (B, N, K) float.
+        eps: lower bound on each part's total weight (an empty part gets centre ~0).
+    Returns:
+        (B, K, 3) float.
+    """
+    if vertices.ndim != 3 or vertices.shape[-1] != 3:
+        raise ValueError(f"vertices must have shape (B, N, 3), got {tuple(vertices.shape)}")
+    if weights.ndim != 3 or weights.shape[:2] != vertices.shape[:2]:
+        raise ValueError(
+            f"weights must have shape (B, N, K) with (B, N) = {tuple(vertices.shape[:2])}, got {tuple(weights.shape)}"
+        )
+    total = weights.sum(dim=1)[..., None].clamp_min(eps)  # (B, K, 1)
+    return torch.einsum("bnk,bnj->bkj", weights, vertices) / total
+
+
+def correspondence_loss(pred: Tensor, target: Tensor, *, order: float = 2) -> Tensor:
+    """Paper Eq. 4: mean over batch, frames and vertices of ``||pred - target||_order``.
+
+    Args:
+        pred: (B, T, N, 3) float.
+        target: (B, T, N, 3) float.
+        order: norm order l (1 or 2; the l2 norm is not squared).
+    Returns:
+        scalar.
+    """
+    if pred.ndim != 4 or pred.shape[-1] != 3:
+        raise ValueError(f"pred must have shape (B, T, N, 3), got {tuple(pred.shape)}")
+    if target.shape != pred.shape:
+        raise ValueError(f"target must have the shape of pred {tuple(pred.shape)}, got {tuple(target.shape)}")
+    return torch.linalg.vector_norm(pred - target, ord=order, dim=-1).mean()
+
+
+class DeformationNet(nn.Module):
+    """Skinning predictor + motion encoder + transformation decoder. Defaults are the paper's sizes.
+
+    Args:
+        num_parts: K (paper 40).
+        latent_dim: D, motion feature width per part (paper 64); the stage-2 motion latent is K * D.
+        plane_channels, plane_resolution: tri-plane width C (128) and resolution R (64), both encoders.
+        encoder_hidden, encoder_blocks, encoder_unet, unet_depth, unet_base_channels, encoder_reduce:
+            ``TriplanePointNetEncoder`` settings, shared by the skinning and motion encoders.
+        classifier_hidden: widths of the dense per-point skinning classifier's hidden layers.
+        classifier_activation: its activation.
+        gru_layers: stacked GRU layers in the motion encoder.
+        motion_center_input: also feed the centre coordinates c_k to the GRU (besides the plane features).
+        decoder_layers, decoder_hidden: transformation MLP (9 layers of 512), skip at the middle.
+        decoder_activation: its activation.
+        init_scale: std of the decoder's output layer weights (near-identity start).
+        skinning: "lbs" (the paper) or "dqs".
+        bounds, padding: coordinate normalisation of the planes.
+    """
+
+    def __init__(
+        self,
+        num_parts: int = 40,
+        latent_dim: int = 64,
+        plane_channels: int = 128,
+        plane_resolution: int = 64,
+        encoder_hidden: int = 128,
+        encoder_blocks: int = 5,
+        encoder_unet: bool = True,
+        unet_depth: int = 4,
+        unet_base_channels: int = 32,
+        encoder_reduce: str = "max",
+        classifier_hidden: list[int] | tuple[int, ...] = (256, 128),
+        classifier_activation: str = "relu",
+        gru_layers: int = 1,
+        motion_center_input: bool = True,
+        decoder_layers: int = 9,
+        decoder_hidden: int = 512,
+        decoder_activation: str = "relu",
+        init_scale: float = 1e-3,
+        skinning: str = "lbs",
+        bounds: tuple[float, float] | list[float] = (-0.5, 0.5),
+        padding: float = 0.1,
+    ):
+        super().__init__()
+        if skinning not in ("lbs", "dqs"):
+            raise ValueError(f"skinning must be 'lbs' or 'dqs', got {skinning!r}")
+        self.num_parts = num_parts
+        self.latent_dim = latent_dim
+        self.skinning = skinning
+        self.motion_center_input = motion_center_input
+        self.bounds = (float(bounds[0]), float(bounds[1]))
+        self.padding = float(padding)
+        enc_kwargs = dict(
+            in_dim=3,
+            hidden_dim=encoder_hidden,
+            out_dim=plane_channels,
+            plane_resolution=plane_resolution,
+            num_blocks=encoder_blocks,
+            unet=encoder_unet,
+            unet_depth=unet_depth,
+            unet_base_channels=unet_base_channels,
+            reduce=encoder_reduce,
+            bounds=self.bounds,
+            padding=self.padding,
+        )
+        # skinning predictor g_skin
+        self.skin_encoder = TriplanePointNetEncoder(**enc_kwargs)
+        layers: list[nn.Module] = []
+        c = 3 + plane_channels
+        for w in classifier_hidden:
+            layers += [nn.Linear(c, int(w)), make_activation(classifier_activation)]
+            c = int(w)
+        layers.append(nn.Linear(c, num_parts))
+        self.classifier = nn.Sequential(*layers)
+        # motion encoder g_m
+        self.motion_encoder = TriplanePointNetEncoder(**enc_kwargs)
+        gru_in = plane_channels + (3 if motion_center_input else 0)
+        self.gru = nn.GRU(gru_in, latent_dim, num_layers=gru_layers, batch_first=True)
+        # transformation decoder g_trans
+        self.transform_decoder = SDFDecoder(
+            latent_dim + 1,
+            hidden_dim=decoder_hidden,
+            num_layers=decoder_layers,
+            out_dim=7,
+            activation=decoder_activation,
+        )
+        nn.init.normal_(self.transform_decoder.out.weight, std=init_scale)
+        nn.init.zeros_(self.transform_decoder.out.bias)
+        self.register_buffer("identity_quaternion", torch.tensor([1.0, 0.0, 0.0, 0.0]), persistent=False)
+
+    # ----------------------------------------------------------------------------------- skinning
+    def skinning_weights(self, v0: Tensor) -> Tensor:
+        """v0: (B, N, 3) float rest vertices -> weights (B, N, K), softmax over K."""
+        if v0.ndim != 3 or v0.shape[-1] != 3:
+            raise ValueError(f"v0 must have shape (B, N, 3), got {tuple(v0.shape)}")
+        planes = self.skin_encoder(v0)
+        feats = sample_planes(planes, v0, bounds=self.bounds, padding=self.padding)  # (B, N, C)
+        logits = self.classifier(torch.cat([v0, feats], dim=-1))  # (B, N, K)
+        return logits.softmax(dim=-1)
+
+    def part_centers(self, v0: Tensor, weights: Tensor) -> Tensor:
+        """v0 (B, N, 3), weights (B, N, K) -> centres (B, K, 3) (Eq. 2)."""
+        return part_centers(v0, weights)
+
+    # ----------------------------------------------------------------------------------- motion
+    def encode_motion(self, points: Tensor, centers: Tensor) -> Tensor:
+        """points (B, T, N, 3) float vertex sequence, centers (B, K, 3) -> motion feature m (B, K, D)."""
+        if points.ndim != 4 or points.shape[-1] != 3:
+            raise ValueError(f"points must have shape (B, T, N, 3), got {tuple(points.shape)}")
+        b, t, n, _ = points.shape
+        if centers.ndim != 3 or centers.shape != (b, self.num_parts, 3):
+            raise ValueError(f"centers must have shape ({b}, {self.num_parts}, 3), got {tuple(centers.shape)}")
+        k = self.num_parts
+        planes = self.motion_encoder(points.reshape(b * t, n, 3))  # {plane: (B*T, C, R, R)}
+        query = centers[:, None].expand(b, t, k, 3).reshape(b * t, k, 3)
+        feats = sample_planes(planes, query, bounds=self.bounds, padding=self.padding)  # (B*T, K, C)
+        feats = feats.reshape(b, t, k, -1)
+        if self.motion_center_input:
+            feats = torch.cat([feats, centers[:, None].expand(b, t, k, 3)], dim=-1)
+        seq = feats.permute(0, 2, 1, 3).reshape(b * k, t, -1)  # (B*K, T, C')
+        _, hidden = self.gru(seq)  # (layers, B*K, D)
+        return hidden[-1].reshape(b, k, self.latent_dim)  # (B, K, D)
+
+    def decode_transforms(self, motion: Tensor, times: Tensor, *, centers: Tensor) -> Tensor:
+        """Part transforms at the given times.
+
+        Args:
+            motion: (B, K, D) float motion feature m.
+            times: (B, T) float in [0, 1].
+            centers: (B, K, 3) float part centres (the translation is predicted as c_k + delta).
+        Returns:
+            (B, T, K, 7) float ``[t, q]`` with unit quaternions.
+        """
+        if motion.ndim != 3 or motion.shape[1:] != (self.num_parts, self.latent_dim):
+            raise ValueError(
+                f"motion must have shape (B, {self.num_parts}, {self.latent_dim}), got {tuple(motion.shape)}"
+            )
+        b, k, d = motion.shape
+        if times.ndim != 2 or times.shape[0] != b:
+            raise ValueError(f"times must have shape ({b}, T), got {tuple(times.shape)}")
+        if centers.shape != (b, k, 3):
+            raise ValueError(f"centers must have shape ({b}, {k}, 3), got {tuple(centers.shape)}")
+        t = times.shape[1]
+        x = torch.cat(
+            [motion[:, None].expand(b, t, k, d), times[:, :, None, None].expand(b, t, k, 1).to(motion.dtype)],
+            dim=-1,
+        )  # (B, T, K, D+1)
+        raw = self.transform_decoder(x)  # (B, T, K, 7)
+        translation = centers[:, None] + raw[..., :3]
+        quat = self.identity_quaternion.to(raw.dtype) + raw[..., 3:]
+        quat = quat / quat.norm(dim=-1, keepdim=True).clamp_min(1e-8)
+        return torch.cat([translation, quat], dim=-1)
+
+    # ----------------------------------------------------------------------------------- full pass
+    def deform(self, v0: Tensor, weights: Tensor, centers: Tensor, transforms: Tensor) -> Tensor:
+        """Skin v0 (B, N, 3) with weights (B, N, K), centers (B, K, 3), transforms (B, T, K, 7) -> (B, T, N, 3)."""
+        return skin(v0, weights, centers, transforms, method=self.skinning)
+
+    def forward(self, vertices: Tensor, times: Tensor, *, query_times: Tensor | None = None) -> dict[str, Tensor]:
+        """Encode a vertex sequence and reconstruct it.
+
+        Args:
+            vertices: (B, T, N, 3) float; frame 0 is the rest pose V^0.
+            times: (B, T) float in [0, 1], the time of each input frame.
+            query_times: optional (B, T') float; decode at these times instead of ``times``.
+        Returns:
+            dict with weights (B, N, K), centers (B, K, 3), motion (B, K, D), transforms (B, T', K, 7),
+            vertices (B, T', N, 3) predicted.
+        """
+        if vertices.ndim != 4 or vertices.shape[-1] != 3:
+            raise ValueError(f"vertices must have shape (B, T, N, 3), got {tuple(vertices.shape)}")
+        if times.shape != vertices.shape[:2]:
+            raise ValueError(f"times must have shape {tuple(vertices.shape[:2])} (B, T), got {tuple(times.shape)}")
+        v0 = vertices[:, 0]
+        weights = self.skinning_weights(v0)
+        centers = part_centers(v0, weights)
+        motion = self.encode_motion(vertices, centers)
+        transforms = self.decode_transforms(motion, times if query_times is None else query_times, centers=centers)
+        pred = self.deform(v0, weights, centers, transforms)
+        return {
+            "weights": weights,
+            "centers": centers,
+            "motion": motion,
+            "transforms": transforms,
+            "vertices": pred,
+        }
