@@ -133,6 +133,7 @@ class TrainerConfig:
     limit_train_batches: Optional[float] = None
     limit_val_batches: Optional[float] = None
     deterministic: bool = False
+    progress_bar: bool = True
 
 
 @dataclass
@@ -142,7 +143,7 @@ class PreprocessRunConfig:
     dataset: DatasetConfig = field(default_factory=DatasetConfig)
     task: TaskConfig = field(default_factory=lambda: TaskConfig(name="unconditional"))
     #: write a PNG strip of this many sequences into the run folder (0: none)
-    preview_sequences: int = 4
+    preview_sequences: int = 5
     preview_frames: int = 6
     output_dir: str = "outputs"
 

@@ -1,0 +1,36 @@
+"""Evaluation: the paper's generation (MMD / COV / 1-NNA) and completion (IoU / Chamfer-L1 / correspondence)
+metrics, and their tables."""
+
+from fourd.eval.metrics import (
+    NORMALIZATIONS,
+    chamfer_distance,
+    chamfer_l1,
+    completion_metrics,
+    correspondence_error,
+    format_table1,
+    format_table2,
+    generation_metrics,
+    iou_from_mesh,
+    metrics_from_distances,
+    normalize_sequences,
+    pairwise_chamfer,
+    sample_sequence_points,
+    self_pairwise_chamfer,
+)
+
+__all__ = [
+    "NORMALIZATIONS",
+    "chamfer_distance",
+    "chamfer_l1",
+    "completion_metrics",
+    "correspondence_error",
+    "format_table1",
+    "format_table2",
+    "generation_metrics",
+    "iou_from_mesh",
+    "metrics_from_distances",
+    "normalize_sequences",
+    "pairwise_chamfer",
+    "sample_sequence_points",
+    "self_pairwise_chamfer",
+]

@@ -1,0 +1,647 @@
+"""Evaluation metrics of the paper's Tables 1 and 2.
+
+Generation (Table 1; PointFlow / HyperDiffusion protocol)
+    Each sequence is a point cloud per frame, ``(T, P, 3)``, with P = 2,048 points sampled independently on
+    each frame's surface (:func:`sample_sequence_points`). The Chamfer distance of two clouds is PointFlow's:
+    squared nearest-neighbour distances, the mean of each direction, the two means summed
+    (:func:`chamfer_distance`). The 4D distance of two sequences is the mean over the T frames of the
+    per-frame Chamfer distance, frames matched by index (:func:`pairwise_chamfer`). From the sample-to-ref,
+    sample-to-sample and ref-to-ref 4D distance matrices, :func:`metrics_from_distances` computes
+
+    * MMD  = mean over references of the minimum distance to any sample (lower is better);
+    * COV  = fraction of references that are the nearest reference of at least one sample (higher is better);
+    * 1-NNA = leave-one-out 1-nearest-neighbour classification accuracy over references ∪ samples, a
+      fraction; 0.5 is ideal (the two sets are indistinguishable).
+
+    Before the distances are taken both sets are normalised by :func:`normalize_sequences`, by default the
+    paper's per-sample standardisation ("each sample is standardized with its mean and standard deviation").
+
+Completion (Table 2; Occupancy Flow / CaDeX protocol), per frame and averaged over frames
+    * IoU of the predicted mesh's inside (generalised winding number > 0.5) with ground-truth occupancy of
+      uniform query points (:func:`iou_from_mesh`);
+    * Chamfer-L1 = (accuracy + completeness) / 2 with unsquared nearest-neighbour distances between surface
+      samples (100,000 points per mesh by default) (:func:`chamfer_l1`);
+    * correspondence error = mean L2 distance between predicted vertex tracks and the ground-truth tracks of
+      their nearest ground-truth surface points at frame 0 (:func:`correspondence_error`).
+
+Distances in the generation metrics are computed with an augmented matrix product
+(``|x|^2 + |y|^2 - 2 x.y`` as one batched matmul, after moving each frame pair to a common origin so that
+float32 keeps its precision) in tiles whose size is bounded by ``max_elements``, on any torch device.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Mapping, Optional
+
+import numpy as np
+import torch
+
+from fourd.ops.mesh_sdf import interpolate_surface, sample_surface, winding_number
+
+__all__ = [
+    "chamfer_distance",
+    "pairwise_chamfer",
+    "self_pairwise_chamfer",
+    "normalize_sequences",
+    "NORMALIZATIONS",
+    "metrics_from_distances",
+    "generation_metrics",
+    "sample_sequence_points",
+    "iou_from_mesh",
+    "chamfer_l1",
+    "correspondence_error",
+    "completion_metrics",
+    "format_table1",
+    "format_table2",
+]
+
+NORMALIZATIONS = ("paper", "hyperdiffusion", "none")
+
+
+# ----------------------------------------------------------------------------------------------------------
+# helpers
+# ----------------------------------------------------------------------------------------------------------
+
+
+def _as_float_tensor(name: str, value, ndim: int, last: int = 3) -> torch.Tensor:
+    t = torch.as_tensor(value)
+    if not torch.is_floating_point(t):
+        t = t.float()
+    if t.ndim != ndim or t.shape[-1] != last:
+        letters = {3: "(B, P, 3)", 4: "(S, T, P, 3)"}.get(ndim, f"{ndim}-d (..., {last})")
+        raise ValueError(f"{name} must be {letters} float, got shape {tuple(t.shape)}")
+    return t
+
+
+def _default_device(device) -> torch.device:
+    if device is None:
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(device)
+
+
+def _default_max_elements(device: torch.device) -> int:
+    # CPU: tiles that stay near cache size are fastest (about 2**21 float32 = 8 MiB); GPU: 2**28 = 1 GiB.
+    return 2**28 if device.type == "cuda" else 2**21
+
+
+def _frame_pair_chamfer(x: torch.Tensor, y: torch.Tensor, max_elements: int) -> torch.Tensor:
+    """PointFlow Chamfer distance of M frame pairs: x (M, P, 3), y (M, Q, 3), same dtype/device -> (M,).
+
+    Row tiles of at most ``max_elements`` distance entries are formed at a time.
+    """
+    M, P, _ = x.shape
+    Q = y.shape[1]
+    # A common origin per pair (the mean of y) keeps |x|^2 + |y|^2 - 2 x.y well conditioned in float32.
+    origin = y.mean(dim=1, keepdim=True)  # (M, 1, 3)
+    x = x - origin
+    y = y - origin
+    ones_x = torch.ones(M, P, 1, dtype=x.dtype, device=x.device)
+    ones_y = torch.ones(M, Q, 1, dtype=y.dtype, device=y.device)
+    # Padding the inner dimension to 8 makes the batched matmul markedly faster on CPU BLAS.
+    pad_x = torch.zeros(M, P, 3, dtype=x.dtype, device=x.device)
+    pad_y = torch.zeros(M, Q, 3, dtype=y.dtype, device=y.device)
+    xa = torch.cat([x, (x * x).sum(-1, keepdim=True), ones_x, pad_x], dim=-1)  # (M, P, 8)
+    ya_t = torch.cat([-2.0 * y, ones_y, (y * y).sum(-1, keepdim=True), pad_y], dim=-1)
+    ya_t = ya_t.transpose(1, 2).contiguous()  # (M, 8, Q)
+
+    rows = max(1, min(P, max_elements // max(Q, 1)))
+    pairs = max(1, min(M, max_elements // max(rows * Q, 1)))
+    out = torch.empty(M, dtype=x.dtype, device=x.device)
+    for m0 in range(0, M, pairs):
+        m1 = min(M, m0 + pairs)
+        row_sum = torch.zeros(m1 - m0, dtype=x.dtype, device=x.device)
+        col_min = None
+        for p0 in range(0, P, rows):
+            d = torch.bmm(xa[m0:m1, p0 : p0 + rows], ya_t[m0:m1])  # (m, rows, Q) squared distances
+            # clamp after the min: clamping is monotone, so min(clamp(d)) == clamp(min(d))
+            row_sum += d.amin(dim=2).clamp_min_(0).sum(dim=1)
+            c = d.amin(dim=1)  # (m, Q)
+            col_min = c if col_min is None else torch.minimum(col_min, c)
+        out[m0:m1] = row_sum / P + col_min.clamp_min_(0).mean(dim=1)
+    return out
+
+
+# ----------------------------------------------------------------------------------------------------------
+# generation metrics
+# ----------------------------------------------------------------------------------------------------------
+
+
+def chamfer_distance(x, y, *, max_elements: Optional[int] = None) -> torch.Tensor:
+    """PointFlow Chamfer distance of B cloud pairs.
+
+    ``CD(x, y) = mean_i min_j |x_i - y_j|^2 + mean_j min_i |x_i - y_j|^2`` (squared distances, the two
+    directional means summed).
+
+    Args:
+        x: (B, P, 3) float tensor (or array).
+        y: (B, Q, 3) float tensor (or array), same B, same device as ``x``.
+        max_elements: most distance entries held at once (memory bound); default 2**21 on CPU, 2**28 on GPU.
+
+    Returns:
+        (B,) tensor in the dtype (float32 or float64) and on the device of the inputs.
+    """
+    x = _as_float_tensor("x", x, 3)
+    y = _as_float_tensor("y", y, 3)
+    if x.shape[0] != y.shape[0]:
+        raise ValueError(f"x (B, P, 3) and y (B, Q, 3) need the same B, got {tuple(x.shape)} and {tuple(y.shape)}")
+    if x.shape[1] == 0 or y.shape[1] == 0:
+        raise ValueError(f"x and y need at least one point, got {tuple(x.shape)} and {tuple(y.shape)}")
+    dtype = torch.promote_types(x.dtype, y.dtype)
+    y = y.to(device=x.device, dtype=dtype)
+    x = x.to(dtype)
+    if x.shape[0] == 0:
+        return torch.zeros(0, dtype=dtype, device=x.device)
+    return _frame_pair_chamfer(x, y, max_elements or _default_max_elements(x.device))
+
+
+def _pair_distances(
+    a: torch.Tensor,
+    b: torch.Tensor,
+    ii: torch.Tensor,
+    jj: torch.Tensor,
+    *,
+    chunk_size: int,
+    max_elements: int,
+    device: torch.device,
+    progress: bool,
+    desc: str,
+) -> torch.Tensor:
+    """4D distance of the sequence pairs (a[ii[k]], b[jj[k]]): (K,) float64 on CPU."""
+    T = a.shape[1]
+    out = torch.empty(len(ii), dtype=torch.float64)
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=len(ii), desc=desc, unit="pair", leave=False)
+    try:
+        for k0 in range(0, len(ii), chunk_size):
+            i = ii[k0 : k0 + chunk_size]
+            j = jj[k0 : k0 + chunk_size]
+            x = a[i].to(device, non_blocking=True).reshape(len(i) * T, a.shape[2], 3)  # (n*T, P, 3)
+            y = b[j].to(device, non_blocking=True).reshape(len(j) * T, b.shape[2], 3)  # (n*T, Q, 3)
+            cd = _frame_pair_chamfer(x, y, max_elements).reshape(len(i), T)  # (n, T)
+            out[k0 : k0 + len(i)] = cd.mean(dim=1).double().cpu()
+            if bar is not None:
+                bar.update(len(i))
+    finally:
+        if bar is not None:
+            bar.close()
+    return out
+
+
+def _check_sets(a, b, a_name: str, b_name: str):
+    a = _as_float_tensor(a_name, a, 4)
+    b = _as_float_tensor(b_name, b, 4)
+    if a.shape[1] != b.shape[1]:
+        raise ValueError(
+            f"{a_name} {tuple(a.shape)} and {b_name} {tuple(b.shape)} need the same number of frames T"
+        )
+    if a.shape[2] == 0 or b.shape[2] == 0:
+        raise ValueError(f"{a_name} and {b_name} need at least one point, got {tuple(a.shape)}, {tuple(b.shape)}")
+    dtype = torch.promote_types(a.dtype, b.dtype)
+    return a.to(dtype), b.to(dtype)
+
+
+def _resolve(chunk_size, max_elements, device):
+    device = _default_device(device)
+    if chunk_size is None:
+        chunk_size = 64 if device.type == "cuda" else 4
+    if chunk_size < 1:
+        raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
+    return chunk_size, max_elements or _default_max_elements(device), device
+
+
+def pairwise_chamfer(
+    a,
+    b,
+    *,
+    chunk_size: Optional[int] = None,
+    max_elements: Optional[int] = None,
+    device=None,
+    progress: bool = True,
+) -> torch.Tensor:
+    """4D Chamfer distance between every sequence of ``a`` and every sequence of ``b``.
+
+    ``D[s, r] = mean_t CD(a[s, t], b[r, t])`` with :func:`chamfer_distance`'s CD, frames matched by index.
+
+    Args:
+        a: (S, T, P, 3) float tensor (or array), kept where it is; chunks are moved to ``device``.
+        b: (R, T, Q, 3) float tensor (or array), same T.
+        chunk_size: sequence pairs per batch (default 4 on CPU, 64 on GPU).
+        max_elements: most distance entries held at once per batch (default 2**21 on CPU, 2**28 on GPU).
+        device: where the distances are computed; default CUDA when available, else CPU.
+        progress: show a tqdm progress bar.
+
+    Returns:
+        (S, R) float64 tensor on the CPU.
+    """
+    a, b = _check_sets(a, b, "a", "b")
+    chunk_size, max_elements, device = _resolve(chunk_size, max_elements, device)
+    S, R = a.shape[0], b.shape[0]
+    ii, jj = torch.meshgrid(torch.arange(S), torch.arange(R), indexing="ij")
+    d = _pair_distances(
+        a, b, ii.reshape(-1), jj.reshape(-1), chunk_size=chunk_size, max_elements=max_elements,
+        device=device, progress=progress, desc="chamfer pairs",
+    )
+    return d.reshape(S, R)
+
+
+def self_pairwise_chamfer(
+    a,
+    *,
+    chunk_size: Optional[int] = None,
+    max_elements: Optional[int] = None,
+    device=None,
+    progress: bool = True,
+) -> torch.Tensor:
+    """Symmetric 4D Chamfer distance matrix of one set: a (S, T, P, 3) -> (S, S) float64 on the CPU.
+
+    Only the S(S-1)/2 pairs above the diagonal are computed; the matrix is mirrored and its diagonal is 0.
+    Options as in :func:`pairwise_chamfer`.
+    """
+    a, _ = _check_sets(a, a, "a", "a")
+    chunk_size, max_elements, device = _resolve(chunk_size, max_elements, device)
+    S = a.shape[0]
+    ii, jj = torch.triu_indices(S, S, offset=1)
+    d = _pair_distances(
+        a, a, ii, jj, chunk_size=chunk_size, max_elements=max_elements, device=device,
+        progress=progress, desc="chamfer self pairs",
+    )
+    out = torch.zeros(S, S, dtype=torch.float64)
+    out[ii, jj] = d
+    out[jj, ii] = d
+    return out
+
+
+def normalize_sequences(points, mode: str = "paper", *, eps: float = 1e-12) -> torch.Tensor:
+    """Normalise each point-cloud sequence before the generation metrics.
+
+    Modes:
+        ``"paper"`` (default): each sample is standardised by its own mean and standard deviation, one
+            mean (a 3-vector over all T frames and P points) and one scalar standard deviation (of all its
+            centred coordinates, over frames, points and axes): ``x <- (x - mean) / std``. Invariant to a
+            translation and a uniform positive scaling of the whole sequence; global motion between
+            frames survives. (PointFlow's per-shape variant takes the std of the flattened raw
+            coordinates, which is not translation invariant; centring first is the deliberate difference.)
+        ``"hyperdiffusion"``: HyperDiffusion's 4D evaluation: each frame is centred on its own mean point,
+            then the whole sequence is scaled by ``0.95 / max |coordinate|`` (max over all frames, points
+            and axes), so it fits ``[-0.95, 0.95]^3``. Invariant to per-frame translations and a uniform
+            positive scaling of the sequence; global motion is removed.
+        ``"none"``: unchanged (a copy).
+
+    Args:
+        points: (S, T, P, 3) float tensor (or array).
+        mode: one of :data:`NORMALIZATIONS`.
+        eps: floor of the scale divisor, for degenerate (single-point) clouds.
+
+    Returns:
+        (S, T, P, 3) tensor, same dtype and device.
+    """
+    x = _as_float_tensor("points", points, 4)
+    if mode == "paper":
+        mean = x.mean(dim=(1, 2), keepdim=True)  # (S, 1, 1, 3)
+        centred = x - mean
+        std = centred.flatten(1).std(dim=1, correction=0).clamp_min(eps)  # (S,)
+        return centred / std[:, None, None, None]
+    if mode == "hyperdiffusion":
+        centred = x - x.mean(dim=2, keepdim=True)  # (S, T, P, 3), each frame centred
+        extent = centred.flatten(1).abs().amax(dim=1).clamp_min(eps)  # (S,)
+        return centred * (0.95 / extent)[:, None, None, None]
+    if mode == "none":
+        return x.clone()
+    raise ValueError(f"mode must be one of {NORMALIZATIONS}, got {mode!r}")
+
+
+def metrics_from_distances(d_sr, d_ss, d_rr) -> dict:
+    """MMD, COV and 1-NNA from precomputed 4D distance matrices.
+
+    Args:
+        d_sr: (S, R) distances from each sample to each reference.
+        d_ss: (S, S) sample-to-sample distances (diagonal ignored).
+        d_rr: (R, R) reference-to-reference distances (diagonal ignored).
+
+    Returns:
+        dict with float values
+        ``mmd`` = mean over references r of ``min_s d_sr[s, r]``;
+        ``cov`` = fraction of references that are ``argmin_r d_sr[s, r]`` of at least one sample s;
+        ``1nna`` = leave-one-out 1-NN accuracy over references ∪ samples (each point is classified by the
+        set of its nearest other point; ties go to the lowest index, samples first), a fraction; 0.5 ideal.
+    """
+    d_sr = torch.as_tensor(d_sr, dtype=torch.float64).cpu()
+    d_ss = torch.as_tensor(d_ss, dtype=torch.float64).cpu()
+    d_rr = torch.as_tensor(d_rr, dtype=torch.float64).cpu()
+    if d_sr.ndim != 2 or d_sr.shape[0] == 0 or d_sr.shape[1] == 0:
+        raise ValueError(f"d_sr must be (S, R) with S, R > 0, got {tuple(d_sr.shape)}")
+    S, R = d_sr.shape
+    if tuple(d_ss.shape) != (S, S):
+        raise ValueError(f"d_ss must be (S, S) = {(S, S)}, got {tuple(d_ss.shape)}")
+    if tuple(d_rr.shape) != (R, R):
+        raise ValueError(f"d_rr must be (R, R) = {(R, R)}, got {tuple(d_rr.shape)}")
+
+    mmd = d_sr.min(dim=0).values.mean().item()
+    cov = torch.unique(d_sr.argmin(dim=1)).numel() / R
+
+    # Joint matrix over samples (first S) and references (last R); self-matches excluded.
+    full = torch.cat([torch.cat([d_ss, d_sr], dim=1), torch.cat([d_sr.T, d_rr], dim=1)], dim=0)
+    full.fill_diagonal_(math.inf)
+    label = torch.cat([torch.ones(S, dtype=torch.bool), torch.zeros(R, dtype=torch.bool)])
+    nearest = full.argmin(dim=1)
+    one_nna = (label[nearest] == label).double().mean().item()
+    return {"mmd": float(mmd), "cov": float(cov), "1nna": float(one_nna)}
+
+
+def generation_metrics(
+    samples,
+    refs,
+    *,
+    normalization: str = "paper",
+    chunk_size: Optional[int] = None,
+    max_elements: Optional[int] = None,
+    device=None,
+    progress: bool = True,
+) -> dict:
+    """MMD / COV / 1-NNA of generated sequences against reference sequences (paper Table 1).
+
+    Args:
+        samples: (S, T, P, 3) float point clouds of the generated sequences (2,048 points per frame in the
+            paper; see :func:`sample_sequence_points`).
+        refs: (R, T, Q, 3) float point clouds of the reference sequences, same T.
+        normalization: ``"paper"`` (default), ``"hyperdiffusion"`` or ``"none"``; see
+            :func:`normalize_sequences`.
+        chunk_size, max_elements, device, progress: as in :func:`pairwise_chamfer`.
+
+    Returns:
+        dict of floats: ``mmd`` (raw 4D Chamfer units, not scaled), ``cov`` and ``1nna`` (fractions).
+    """
+    samples, refs = _check_sets(samples, refs, "samples", "refs")
+    samples = normalize_sequences(samples, normalization)
+    refs = normalize_sequences(refs, normalization)
+    opts = dict(chunk_size=chunk_size, max_elements=max_elements, device=device, progress=progress)
+    d_sr = pairwise_chamfer(samples, refs, **opts)
+    d_ss = self_pairwise_chamfer(samples, **opts)
+    d_rr = self_pairwise_chamfer(refs, **opts)
+    return metrics_from_distances(d_sr, d_ss, d_rr)
+
+
+def sample_sequence_points(
+    vertices: np.ndarray, faces: np.ndarray, count: int = 2048, *, rng: np.random.Generator
+) -> np.ndarray:
+    """Area-uniform surface points of every frame, sampled independently per frame (generation metrics).
+
+    Args:
+        vertices: (T, N, 3) float vertex positions of a fixed-topology sequence.
+        faces: (F, 3) int triangle indices.
+        count: points per frame.
+        rng: numpy random generator.
+
+    Returns:
+        (T, count, 3) float32 array.
+    """
+    v = np.asarray(vertices)
+    if v.ndim != 3 or v.shape[-1] != 3:
+        raise ValueError(f"vertices must be (T, N, 3), got {v.shape}")
+    f = np.asarray(faces, dtype=np.int64)
+    out = np.empty((v.shape[0], count, 3), dtype=np.float32)
+    for t in range(v.shape[0]):
+        face_index, bary = sample_surface(v[t], f, count, rng)
+        out[t] = interpolate_surface(v[t].astype(np.float64), f, face_index, bary)
+    return out
+
+
+# ----------------------------------------------------------------------------------------------------------
+# completion metrics
+# ----------------------------------------------------------------------------------------------------------
+
+
+def iou_from_mesh(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, occupancy: np.ndarray) -> float:
+    """IoU of the mesh's inside with ground-truth occupancy.
+
+    A point is predicted inside when its generalised winding number w.r.t. the mesh exceeds 0.5.
+
+    Args:
+        vertices: (N, 3) float mesh vertices.
+        faces: (F, 3) int triangles.
+        points: (Q, 3) float query points (uniform in the bounding volume in the O-Flow protocol).
+        occupancy: (Q,) bool ground-truth inside flags.
+
+    Returns:
+        ``|pred & gt| / |pred | gt|``; 1.0 when both are empty.
+    """
+    p = np.asarray(points)
+    occ = np.asarray(occupancy)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ValueError(f"points must be (Q, 3), got {p.shape}")
+    if occ.shape != (p.shape[0],):
+        raise ValueError(f"occupancy must be (Q,) = ({p.shape[0]},), got {occ.shape}")
+    pred = winding_number(vertices, faces, p) > 0.5
+    gt = occ.astype(bool)
+    union = np.logical_or(pred, gt).sum()
+    if union == 0:
+        return 1.0
+    return float(np.logical_and(pred, gt).sum() / union)
+
+
+def chamfer_l1(pred_points: np.ndarray, gt_points: np.ndarray) -> float:
+    """Chamfer-L1 of Occupancy Flow: ``(accuracy + completeness) / 2`` with unsquared distances.
+
+    accuracy = mean over predicted points of the distance to the nearest ground-truth point;
+    completeness = mean over ground-truth points of the distance to the nearest predicted point.
+
+    Args:
+        pred_points: (P, 3) float points sampled on the predicted surface.
+        gt_points: (Q, 3) float points sampled on the ground-truth surface.
+    """
+    from scipy.spatial import cKDTree
+
+    a = np.asarray(pred_points, dtype=np.float64)
+    b = np.asarray(gt_points, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] != 3 or len(a) == 0:
+        raise ValueError(f"pred_points must be (P, 3) with P > 0, got {a.shape}")
+    if b.ndim != 2 or b.shape[1] != 3 or len(b) == 0:
+        raise ValueError(f"gt_points must be (Q, 3) with Q > 0, got {b.shape}")
+    accuracy = cKDTree(b).query(a, k=1)[0].mean()
+    completeness = cKDTree(a).query(b, k=1)[0].mean()
+    return float(0.5 * (accuracy + completeness))
+
+
+def _barycentric(points: np.ndarray, tri: np.ndarray) -> np.ndarray:
+    """Barycentric coordinates (P, 3) of points (P, 3) projected into triangles tri (P, 3, 3)."""
+    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
+    v0, v1, v2 = b - a, c - a, points - a
+    d00 = np.einsum("pi,pi->p", v0, v0)
+    d01 = np.einsum("pi,pi->p", v0, v1)
+    d11 = np.einsum("pi,pi->p", v1, v1)
+    d20 = np.einsum("pi,pi->p", v2, v0)
+    d21 = np.einsum("pi,pi->p", v2, v1)
+    denom = d00 * d11 - d01 * d01
+    ok = np.abs(denom) > 1e-30
+    safe = np.where(ok, denom, 1.0)
+    v = np.where(ok, (d11 * d20 - d01 * d21) / safe, 0.0)
+    w = np.where(ok, (d00 * d21 - d01 * d20) / safe, 0.0)
+    return np.stack([1.0 - v - w, v, w], axis=-1)
+
+
+def correspondence_error(
+    pred_tracks: np.ndarray, gt_vertices: np.ndarray, gt_faces: Optional[np.ndarray] = None
+) -> np.ndarray:
+    """Per-frame correspondence (track) error.
+
+    Each predicted vertex is matched once, at frame 0, to its nearest ground-truth surface point: with
+    ``gt_faces`` the closest point on the ground-truth triangle mesh, stored as a face index and barycentric
+    weights and carried to every frame with the ground-truth motion; without faces, the nearest ground-truth
+    vertex. The error at frame t is the mean L2 distance between the predicted vertex positions and their
+    matched ground-truth points at frame t (0 at frame 0 only when the prediction lies on the surface).
+
+    Args:
+        pred_tracks: (T, N, 3) float predicted vertex positions over time (fixed topology).
+        gt_vertices: (T, M, 3) float ground-truth vertex positions, same T.
+        gt_faces: optional (F, 3) int ground-truth triangles.
+
+    Returns:
+        (T,) float64 array; its mean is the correspondence error of Table 2.
+    """
+    pred = np.asarray(pred_tracks, dtype=np.float64)
+    gt = np.asarray(gt_vertices, dtype=np.float64)
+    if pred.ndim != 3 or pred.shape[-1] != 3 or pred.shape[1] == 0:
+        raise ValueError(f"pred_tracks must be (T, N, 3) with N > 0, got {pred.shape}")
+    if gt.ndim != 3 or gt.shape[-1] != 3 or gt.shape[0] != pred.shape[0] or gt.shape[1] == 0:
+        raise ValueError(f"gt_vertices must be (T, M, 3) with T = {pred.shape[0]}, got {gt.shape}")
+    if gt_faces is None:
+        from scipy.spatial import cKDTree
+
+        idx = cKDTree(gt[0]).query(pred[0], k=1)[1]
+        matched = gt[:, idx]  # (T, N, 3)
+    else:
+        import igl
+
+        f = np.ascontiguousarray(gt_faces, dtype=np.int64)
+        if f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
+            raise ValueError(f"gt_faces must be (F, 3) with F > 0, got {f.shape}")
+        _, face_index, closest = igl.point_mesh_squared_distance(
+            np.ascontiguousarray(pred[0]), np.ascontiguousarray(gt[0]), f
+        )
+        face_index = np.asarray(face_index, dtype=np.int64).reshape(-1)
+        bary = _barycentric(np.asarray(closest), gt[0][f[face_index]])
+        matched = interpolate_surface(gt, f, face_index, bary)  # (T, N, 3)
+    return np.linalg.norm(pred - matched, axis=-1).mean(axis=1)
+
+
+def completion_metrics(
+    pred,
+    gt,
+    occupancy_points: np.ndarray,
+    occupancy: np.ndarray,
+    *,
+    num_surface_points: int = 100_000,
+    rng: Optional[np.random.Generator] = None,
+) -> dict:
+    """Table 2 metrics of a predicted sequence against the ground truth, per frame and averaged.
+
+    Args:
+        pred: predicted ``MeshSequence`` (vertices (T, N, 3), faces (F, 3)); fixed topology.
+        gt: ground-truth ``MeshSequence`` (vertices (T, M, 3), faces (G, 3)), same T.
+        occupancy_points: (T, Q, 3) float uniform query points per frame.
+        occupancy: (T, Q) bool ground-truth occupancy of those points.
+        num_surface_points: points sampled on each mesh per frame for Chamfer-L1.
+        rng: numpy generator for the surface sampling (default: seeded with 0).
+
+    Returns:
+        dict with the frame means ``iou``, ``chamfer_l1``, ``correspondence`` (floats) and the per-frame
+        lists ``iou_per_frame``, ``chamfer_l1_per_frame``, ``correspondence_per_frame``.
+    """
+    rng = np.random.default_rng(0) if rng is None else rng
+    pv = np.asarray(pred.vertices)
+    gv = np.asarray(gt.vertices)
+    T = pv.shape[0]
+    if gv.shape[0] != T:
+        raise ValueError(f"pred has {T} frames but gt has {gv.shape[0]}")
+    qp = np.asarray(occupancy_points)
+    occ = np.asarray(occupancy)
+    if qp.ndim != 3 or qp.shape[0] != T or qp.shape[-1] != 3:
+        raise ValueError(f"occupancy_points must be (T, Q, 3) with T = {T}, got {qp.shape}")
+    if occ.shape != qp.shape[:2]:
+        raise ValueError(f"occupancy must be (T, Q) = {qp.shape[:2]}, got {occ.shape}")
+    ious, cds = [], []
+    for t in range(T):
+        ious.append(iou_from_mesh(pv[t], pred.faces, qp[t], occ[t]))
+        pf, pb = sample_surface(pv[t], pred.faces, num_surface_points, rng)
+        gf, gb = sample_surface(gv[t], gt.faces, num_surface_points, rng)
+        cds.append(
+            chamfer_l1(
+                interpolate_surface(pv[t].astype(np.float64), pred.faces, pf, pb),
+                interpolate_surface(gv[t].astype(np.float64), gt.faces, gf, gb),
+            )
+        )
+    corr = correspondence_error(pv, gv, gt.faces).tolist()
+    return {
+        "iou": float(np.mean(ious)),
+        "chamfer_l1": float(np.mean(cds)),
+        "correspondence": float(np.mean(corr)),
+        "iou_per_frame": ious,
+        "chamfer_l1_per_frame": cds,
+        "correspondence_per_frame": corr,
+    }
+
+
+# ----------------------------------------------------------------------------------------------------------
+# tables
+# ----------------------------------------------------------------------------------------------------------
+
+
+def _cell(row: Mapping, key: str, scale: float, digits: int) -> str:
+    value = row.get(key)
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "-"
+    return f"{float(value) * scale:.{digits}f}"
+
+
+def format_table1(rows: Mapping[str, Mapping], *, mmd_scale: float = 1e3, digits: int = 1) -> str:
+    """Markdown table laid out like the paper's Table 1.
+
+    Args:
+        rows: method name -> dict with ``mmd`` (raw), ``cov`` and ``1nna`` (fractions, as returned by
+            :func:`generation_metrics`) and optionally ``time`` (seconds); missing values print ``-``.
+        mmd_scale: factor MMD is printed with, named in the header. The paper prints MMD without a stated
+            unit (16.4 for Ours); with the paper's normalisation raw 4D Chamfer distances are of order
+            1e-2, so the default prints MMD x 10^3.
+        digits: decimals, 1 as in the paper.
+    """
+    exp = math.log10(mmd_scale) if mmd_scale > 0 else 0.5
+    if mmd_scale == 1:
+        unit = ""
+    elif abs(exp - round(exp)) < 1e-9:
+        unit = f" (×10^{int(round(exp))})"
+    else:
+        unit = f" (×{mmd_scale:g})"
+    lines = [
+        f"| Method | MMD{unit} ↓ | COV (%) ↑ | 1-NNA (%) ↓ | Time (s) ↓ |",
+        "| --- | ---: | ---: | ---: | ---: |",
+    ]
+    for name, row in rows.items():
+        lines.append(
+            f"| {name} | {_cell(row, 'mmd', mmd_scale, digits)} | {_cell(row, 'cov', 100.0, digits)} "
+            f"| {_cell(row, '1nna', 100.0, digits)} | {_cell(row, 'time', 1.0, digits)} |"
+        )
+    return "\n".join(lines)
+
+
+def format_table2(rows: Mapping[str, Mapping], *, digits: int = 3) -> str:
+    """Markdown table laid out like the paper's Table 2: IoU (%), Chamfer-L1 and correspondence error.
+
+    Args:
+        rows: method name -> dict with ``iou`` (fraction), ``chamfer_l1`` and ``correspondence`` (raw, in the
+            data's units), as returned by :func:`completion_metrics`; missing values print ``-``.
+        digits: decimals of Chamfer-L1 and correspondence (3 as in the paper); IoU prints with 1.
+    """
+    lines = [
+        "| Method | IoU (%) ↑ | Chamfer-L1 ↓ | Correspondence ↓ |",
+        "| --- | ---: | ---: | ---: |",
+    ]
+    for name, row in rows.items():
+        lines.append(
+            f"| {name} | {_cell(row, 'iou', 100.0, 1)} | {_cell(row, 'chamfer_l1', 1.0, digits)} "
+            f"| {_cell(row, 'correspondence', 1.0, digits)} |"
+        )
+    return "\n".join(lines)
