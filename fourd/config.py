@@ -105,6 +105,9 @@ class TaskConfig:
     name: str = MISSING
     #: what the generator is conditioned on: "none" | "pointcloud" | "point_trajectories"
     condition: str = "none"
+    #: batch key the stage-1 encoders read: "vertices" (clean vertex samples) or "input_points" (completion:
+    #: the noisy tracked surface points); supervision always uses the clean vertices and SDF samples
+    input_key: str = "vertices"
 
 
 @dataclass
@@ -166,10 +169,38 @@ class TrainConfig:
     debug: Optional[str] = None
 
 
+@dataclass
+class EvaluateConfig:
+    """Root of ``evaluate.py``: ``command`` selects what runs (``conf/command/<name>.yaml``; its own keys)."""
+
+    command: Any = MISSING
+    dataset: DatasetConfig = field(default_factory=DatasetConfig)
+    task: TaskConfig = field(default_factory=TaskConfig)
+    hardware: HardwareConfig = field(default_factory=HardwareConfig)
+    seed: int = 0
+    run_name: str = "evaluate"
+    output_dir: str = "outputs"
+    experiment: Optional[str] = None
+
+
+def _latent_dim(shape_dim, num_parts, motion_dim) -> int:
+    return int(shape_dim) + int(num_parts) * int(motion_dim)
+
+
+def _condition_dim(condition, dim):
+    """Channels of the condition tokens the prior cross-attends to, or None for an unconditional prior."""
+    return None if condition == "none" else int(dim)
+
+
 def register_configs() -> None:
+    from omegaconf import OmegaConf
+
+    OmegaConf.register_new_resolver("fourd.latent_dim", _latent_dim, replace=True)
+    OmegaConf.register_new_resolver("fourd.condition_dim", _condition_dim, replace=True)
     cs = ConfigStore.instance()
     cs.store(name="preprocess_schema", node=PreprocessRunConfig)
     cs.store(name="train_schema", node=TrainConfig)
+    cs.store(name="evaluate_schema", node=EvaluateConfig)
 
 
 register_configs()

@@ -91,3 +91,55 @@ def compose():
             return hydra_compose(config_name, overrides=list(overrides))
 
     return _compose
+
+
+# ------------------------------------------------------------------------------------------ trained tiny stages
+TINY_NET = [
+    "model.net.plane_channels=8", "model.net.plane_resolution=8", "model.net.encoder_hidden=16",
+    "model.net.encoder_blocks=2", "model.net.encoder_unet=false", "model.net.decoder_layers=3",
+    "model.net.decoder_hidden=32",
+]
+TINY_SDF = TINY_NET + ["model.net.latent_dim=16", "model.net.ae_channels=[16]", "model.mesh_resolution=16",
+                       "model.mesh_every_n_epochs=1", "model.chamfer_points=500"]
+TINY_DEFORMATION = TINY_NET + ["model.net.num_parts=4", "model.net.latent_dim=8", "model.net.classifier_hidden=[16]",
+                               "model.image_every_n_epochs=1"]
+TINY_DIFFUSION = ["model.shape_dim=16", "model.num_parts=4", "model.motion_dim=8", "model.prior.width=32",
+                  "model.prior.depth=2", "model.prior.heads=2", "model.condition_encoder.out_dim=16",
+                  "model.condition_encoder.num_tokens=4", "model.condition_encoder.hidden=16",
+                  "model.sampler.steps=4", "model.sample_every_n_epochs=1", "model.preview_resolution=16"]
+
+
+def tiny_train_overrides(data_dir, cache_dir, output_dir, dataset="deformingthings4d") -> list:
+    """Overrides that train any stage in seconds on a small raw dataset (tests only)."""
+    return [f"dataset={dataset}", f"dataset.data_dir={data_dir}", f"dataset.cache_dir={cache_dir}",
+            "dataset.preprocess_workers=1", "dataset.num_workers=0", "dataset.batch_size=2",
+            "dataset.sdf_points_per_item=256", "dataset.occupancy_points_per_item=256", f"output_dir={output_dir}",
+            "trainer.max_epochs=1", "trainer.progress_bar=false", "trainer.log_every_n_steps=1"] + \
+        [f"dataset.preprocess.{k}={v}" for k, v in TINY_PREPROCESS.items()]
+
+
+@pytest.fixture(scope="session")
+def tiny_checkpoints(tmp_path_factory, anime_dir):
+    """Stage-1 (SDF, deformation) and stage-2 (unconditional and point-cloud-conditional diffusion) checkpoints,
+    each trained for one epoch at tiny sizes on the small .anime dataset. Returns a dict of paths and the
+    overrides used, so tests can compose matching configs."""
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+
+    import fourd.config  # noqa: F401
+    from fourd.pipeline.training import train
+
+    root = tmp_path_factory.mktemp("stages")
+    base = tiny_train_overrides(anime_dir, root / "cache", root / "outputs")
+    out = {"base": base, "root": root}
+    with initialize_config_dir(CONF_DIR, version_base="1.3"):
+        out["sdf"] = train(hydra_compose("train", base + ["model=sdf"] + TINY_SDF), root / "sdf")["last"]
+        out["deformation"] = train(hydra_compose("train", base + ["model=deformation"] + TINY_DEFORMATION),
+                                   root / "deformation")["last"]
+        stage1 = [f"model.stage1.sdf={out['sdf']}", f"model.stage1.deformation={out['deformation']}"]
+        out["diffusion"] = train(hydra_compose("train", base + ["model=diffusion"] + TINY_DIFFUSION + stage1),
+                                 root / "diffusion")["last"]
+        out["diffusion_conditional"] = train(
+            hydra_compose("train", base + ["model=diffusion", "task=pointcloud_conditional"] + TINY_DIFFUSION + stage1),
+            root / "diffusion_conditional")["last"]
+    return out

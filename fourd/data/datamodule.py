@@ -17,6 +17,9 @@ key                    shape / dtype           read by
 ``name``               list of B str           item name
 =====================  ======================  ======================================================================
 
+Stage 2 (``latents=<file>``) reads latents encoded by the frozen stage-1 networks instead: batches are
+``{"latent": (B, D) float32 z = [s | m], "condition_points": (B, C, 3), "index", "name"}``.
+
 With ``preprocess.sdf_all_frames`` the SDF keys gain a frame axis: (B, T, P, 3) and (B, T, P). Training draws a new
 random subset of SDF and occupancy points at every access; validation and test use a fixed subset per item.
 """
@@ -98,18 +101,60 @@ class FourDDataset(Dataset):
         return load_item(self.path(index))
 
 
+class LatentDataset(Dataset):
+    """Stage-2 items: the latent z (D,) float32 of each item, with its condition points from the cache."""
+
+    def __init__(self, items_dir, names: List[str], latents: np.ndarray):
+        if len(names) != len(latents):
+            raise ValueError(f"{len(names)} names but {len(latents)} latents")
+        self.items_dir = Path(items_dir)
+        self.names = list(names)
+        self.latents = torch.from_numpy(np.ascontiguousarray(latents, dtype=np.float32))
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+    def __getitem__(self, index: int) -> Dict[str, object]:
+        item = load_item(self.items_dir / f"{self.names[index]}.npz", ["condition_points"])
+        return {"latent": self.latents[index], "condition_points": torch.from_numpy(item["condition_points"]),
+                "index": index, "name": self.names[index]}
+
+    def get_mesh(self, index: int) -> MeshSequence:
+        item = load_item(self.items_dir / f"{self.names[index]}.npz", ["mesh_vertices", "faces"])
+        return MeshSequence(item["mesh_vertices"], item["faces"])
+
+
+def read_latent_splits(path) -> Dict[str, object]:
+    """``{split: (names, z (N, D))}`` plus ``"mean"``/``"std"`` (D,) from a latents file (no pickles)."""
+    from fourd.data.formats import FormatError
+
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            files = set(data.files)
+            out = {"mean": data["mean"], "std": data["std"]}
+            for split in SPLITS:
+                if f"{split}/names" in files:
+                    shape, motion = data[f"{split}/shape"], data[f"{split}/motion"]
+                    out[split] = (list(data[f"{split}/names"]), np.concatenate([shape, motion.reshape(len(motion), -1)], 1))
+    except (OSError, ValueError, KeyError) as exc:
+        raise FormatError(path, f"not a readable latents file ({exc})") from exc
+    return out
+
+
 class FourDDataModule(L.LightningDataModule):
     """Builds the split datasets of one dataset config; preprocesses (and generates synthetic data) when missing.
 
     ``dataset``: a `fourd.config.DatasetConfig`, or a DictConfig / dict with its keys.
     """
 
-    def __init__(self, dataset, *, seed: int = 0, progress: bool = True):
+    def __init__(self, dataset, *, seed: int = 0, progress: bool = True, latents: Optional[str] = None):
         super().__init__()
         self.cfg = as_dataset_config(dataset)
         self.seed = seed
         self.progress = progress
-        self.datasets: Dict[str, FourDDataset] = {}
+        self.latents = latents
+        self.latent_stats: Optional[Dict[str, np.ndarray]] = None
+        self.datasets: Dict[str, Dataset] = {}
 
     @property
     def cache_dir(self) -> Path:
@@ -124,6 +169,8 @@ class FourDDataModule(L.LightningDataModule):
         root = self.cache_dir
         if not (root / "index.json").exists():
             preprocess_dataset(self.cfg, progress=self.progress)
+        if self.latents is not None:
+            return self._setup_latents(root)
         index = json.loads((root / "index.json").read_text())
         split = load_or_make_split(self.cfg, index)
         items = {s["name"]: s["items"] for s in index["sequences"]}
@@ -138,7 +185,14 @@ class FourDDataModule(L.LightningDataModule):
                 seed=self.seed,
             )
 
-    def dataset(self, split: str) -> FourDDataset:
+    def _setup_latents(self, root: Path) -> None:
+        data = read_latent_splits(self.latents)
+        self.latent_stats = {"mean": data["mean"], "std": data["std"]}
+        for part in SPLITS:
+            names, z = data.get(part, ([], np.zeros((0, len(data["mean"])), np.float32)))
+            self.datasets[part] = LatentDataset(root / "items", names, z)
+
+    def dataset(self, split: str) -> Dataset:
         if split not in SPLITS:
             raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
         self.setup()

@@ -1,0 +1,40 @@
+# @package _global_
+# Stage 1b: the neural deformation representation (paper Sec. 3.1, appendix): K = 40 parts, motion
+# feature 64 per part, tri-plane width 128, transformation decoder 9 layers of 512; correspondence loss
+# with the L2 norm; Adam, batch 4, lr 1e-4 halved every 125 epochs, 2,000 epochs.
+model:
+  _target_: fourd.systems.deformation.DeformationModule
+  net:
+    _target_: fourd.nn.deformation.DeformationNet
+    num_parts: 40
+    latent_dim: 64
+    plane_channels: 128
+    plane_resolution: 64
+    encoder_hidden: 128
+    encoder_blocks: 5
+    encoder_unet: true
+    unet_depth: 4
+    unet_base_channels: 32
+    classifier_hidden: [256, 128]
+    gru_layers: 1
+    decoder_layers: 9
+    decoder_hidden: 512
+    skinning: lbs
+  input_key: ${task.input_key}
+  optimizer:
+    _target_: torch.optim.Adam
+    _partial_: true
+    lr: 1.0e-4
+  scheduler:
+    _target_: torch.optim.lr_scheduler.StepLR
+    _partial_: true
+    step_size: 125
+    gamma: 0.5
+  norm_order: 2
+  image_every_n_epochs: 25
+  image_frames: 6
+dataset:
+  batch_size: 4
+trainer:
+  max_epochs: 2000
+run_name: deformation

@@ -1,0 +1,59 @@
+# @package _global_
+# Stage 2: latent diffusion over z = [s | m] (paper Sec. 3.2): x0 prediction (Eq. 5), cosine schedule,
+# DALLE-2-prior-style causal transformer; Adam, batch 16, lr 1e-5, 4,000 epochs.
+# Point model.stage1.sdf / model.stage1.deformation at the stage-1 run folders (or .ckpt files).
+# task=pointcloud_conditional adds the point-cloud encoder and cross-attention (classifier-free guidance).
+model:
+  _target_: fourd.systems.diffusion.LatentDiffusionModule
+  stage1:
+    sdf: ???
+    deformation: ???
+  latents_file: null          # null: <run folder>/latents.npz
+  shape_dim: 256              # must match the stage-1 networks (checked against the latents)
+  num_parts: 40
+  motion_dim: 64
+  condition: ${task.condition}
+  condition_dropout: 0.1
+  prior:
+    _target_: fourd.nn.prior.PriorTransformer
+    latent_dim: ${fourd.latent_dim:${model.shape_dim},${model.num_parts},${model.motion_dim}}
+    layout: single            # single: the paper's one latent token; tokenised: shape token(s) + one per part
+    shape_dim: ${model.shape_dim}
+    num_parts: ${model.num_parts}
+    motion_dim: ${model.motion_dim}
+    shape_tokens: 1
+    width: 512
+    depth: 12
+    heads: 8
+    cond_dim: ${fourd.condition_dim:${task.condition},${model.condition_encoder.out_dim}}
+    dropout: 0.0
+  condition_encoder:
+    _target_: fourd.nn.condition.PointCloudEncoder
+    out_dim: 256
+    num_tokens: 32
+    hidden: 128
+  diffusion:
+    _target_: fourd.diffusion.GaussianDiffusion
+    schedule: cosine
+    objective: x0
+    num_train_timesteps: 1000
+    clip_x0: null
+  sampler:
+    name: ddim
+    steps: 50
+    eta: 0.0
+    guidance_scale: 1.0
+  optimizer:
+    _target_: torch.optim.Adam
+    _partial_: true
+    lr: 1.0e-5
+  scheduler: null
+  sample_every_n_epochs: 100
+  num_preview_samples: 2
+  preview_resolution: 64
+  preview_frames: 6
+dataset:
+  batch_size: 16
+trainer:
+  max_epochs: 4000
+run_name: diffusion

@@ -1,0 +1,43 @@
+# @package _global_
+# Stage 1a: the SDF representation (paper Sec. 3.1, appendix): latent 256, tri-plane width 128,
+# SDF decoder 9 layers of 512; Adam, batch 4, lr 1e-4 halved every 125 epochs, 2,000 epochs.
+model:
+  _target_: fourd.systems.sdf.SDFModule
+  net:
+    _target_: fourd.nn.shape.SDFNet
+    latent_dim: 256
+    plane_channels: 128
+    plane_resolution: 64
+    encoder_hidden: 128
+    encoder_blocks: 5
+    encoder_unet: true
+    unet_depth: 4
+    unet_base_channels: 32
+    ae_channels: [128, 256, 256, 256]
+    decoder_layers: 9
+    decoder_hidden: 512
+    activation: softplus
+    softplus_beta: 100.0
+    variational: false
+  input_key: ${task.input_key}
+  optimizer:
+    _target_: torch.optim.Adam
+    _partial_: true
+    lr: 1.0e-4
+  scheduler:
+    _target_: torch.optim.lr_scheduler.StepLR
+    _partial_: true
+    step_size: 125
+    gamma: 0.5
+  clamp: null
+  kl_weight: 0.0
+  eikonal_weight: 0.0
+  mesh_every_n_epochs: 25
+  mesh_resolution: 128
+  num_mesh_items: 2
+  chamfer_points: 10000
+dataset:
+  batch_size: 4
+trainer:
+  max_epochs: 2000
+run_name: sdf

@@ -1,0 +1,24 @@
+# Root of train.py:  python train.py model=sdf|deformation|diffusion dataset=... task=... hardware=...
+defaults:
+  - train_schema
+  - _self_
+  - model: sdf
+  - dataset: synthetic
+  - task: unconditional
+  - hardware: cpu
+  - experiment: null
+  - debug: null
+
+seed: 0
+output_dir: outputs
+# resume: "last" (newest run folder of this run_name with a last.ckpt), a run folder, or a .ckpt file
+ckpt_path: null
+
+hydra:
+  run:
+    dir: ${output_dir}/${run_name}/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: ${output_dir}/multirun/${run_name}/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}
+  job:
+    chdir: false

@@ -1,0 +1,23 @@
+"""Evaluate, generate, retarget, encode:  python evaluate.py command=<name> command.<option>=...
+
+Commands live in conf/command/<name>.yaml and fourd/pipeline/commands/<name>.py (a ``run(cfg, run_dir)``);
+each writes its results into the run folder outputs/<run_name>/<time>/.
+"""
+
+import logging
+
+import hydra
+from omegaconf import DictConfig
+
+import fourd.config  # noqa: F401  (registers the config schemas)
+from fourd.pipeline.commands import run_command
+
+
+@hydra.main(config_path="conf", config_name="evaluate", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    result = run_command(cfg)
+    logging.getLogger("evaluate").info("done: %s", result)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,30 @@
+"""The commands of ``evaluate.py``: module ``<name>`` here has ``run(cfg, run_dir) -> dict`` for ``command=<name>``."""
+
+from __future__ import annotations
+
+import importlib
+import json
+from pathlib import Path
+from typing import Optional
+
+import torch
+from omegaconf import DictConfig
+
+from fourd.pipeline.training import run_directory
+
+
+def run_command(cfg: DictConfig, run_dir: Optional[Path] = None) -> dict:
+    """Run ``cfg.command`` into ``run_dir`` (default: the Hydra run folder) and write ``summary.json`` there."""
+    name = cfg.command.name
+    try:
+        module = importlib.import_module(f"fourd.pipeline.commands.{name}")
+    except ModuleNotFoundError as exc:
+        raise ValueError(f"command={name!r}: no such command (fourd/pipeline/commands/{name}.py)") from exc
+    run_dir = Path(run_dir) if run_dir is not None else run_directory(cfg)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    if cfg.hardware.threads:
+        torch.set_num_threads(int(cfg.hardware.threads))
+    torch.manual_seed(cfg.seed)
+    result = module.run(cfg, run_dir)
+    (run_dir / "summary.json").write_text(json.dumps(result, indent=1, default=str))
+    return result

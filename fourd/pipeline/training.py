@@ -1,0 +1,111 @@
+"""Everything `train.py` does, callable from Python (tests use it through Hydra's compose API)."""
+
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+from typing import Optional
+
+import hydra
+import lightning as L
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from fourd.systems.base import NonFiniteLossError
+
+log = logging.getLogger(__name__)
+
+
+def run_directory(cfg: DictConfig) -> Path:
+    """The Hydra run folder when running under Hydra, else ``<output_dir>/<run_name>/<time>``."""
+    from hydra.core.hydra_config import HydraConfig
+
+    if HydraConfig.initialized():
+        return Path(HydraConfig.get().runtime.output_dir)
+    return Path(cfg.output_dir) / cfg.run_name / time.strftime("%Y-%m-%d_%H-%M-%S")
+
+
+def resolve_checkpoint(ckpt_path: Optional[str], cfg: DictConfig, run_dir: Path) -> Optional[str]:
+    """``"last"`` -> newest ``last.ckpt`` among this run name's folders; a run folder -> its last.ckpt; a file."""
+    if ckpt_path in (None, ""):
+        return None
+    if ckpt_path == "last":
+        candidates = [p for p in (Path(cfg.output_dir) / cfg.run_name).glob("*/checkpoints/last.ckpt")
+                      if run_dir.resolve() not in p.resolve().parents]
+        if not candidates:
+            raise FileNotFoundError(f"ckpt_path=last: no {Path(cfg.output_dir) / cfg.run_name}/*/checkpoints/last.ckpt to resume")
+        return str(max(candidates, key=lambda p: p.stat().st_mtime))
+    path = Path(ckpt_path)
+    if path.is_dir():
+        path = path / "checkpoints" / "last.ckpt"
+    if not path.is_file():
+        raise FileNotFoundError(f"ckpt_path={ckpt_path!r}: {path} does not exist")
+    return str(path)
+
+
+def build_module(cfg: DictConfig) -> L.LightningModule:
+    module = hydra.utils.instantiate(cfg.model)
+    module.fourd_config = OmegaConf.to_container(cfg, resolve=True)
+    return module
+
+
+def build_datamodule(cfg: DictConfig, module: L.LightningModule) -> L.LightningDataModule:
+    from fourd.data.datamodule import FourDDataModule
+
+    kwargs = module.datamodule_kwargs() if hasattr(module, "datamodule_kwargs") else {}
+    return FourDDataModule(cfg.dataset, seed=cfg.seed, **kwargs)
+
+
+def build_trainer(cfg: DictConfig, run_dir: Path, monitor: str) -> L.Trainer:
+    from lightning.pytorch.callbacks import ModelCheckpoint
+    from lightning.pytorch.loggers import TensorBoardLogger
+
+    hw, tr = cfg.hardware, cfg.trainer
+    checkpoint = ModelCheckpoint(dirpath=run_dir / "checkpoints", filename="best-{epoch:04d}", monitor=monitor,
+                                 mode="min", save_last=True, save_top_k=1, auto_insert_metric_name=False)
+    return L.Trainer(
+        accelerator=hw.accelerator, devices=hw.devices, strategy=hw.strategy, precision=hw.precision,
+        num_nodes=hw.num_nodes, max_epochs=tr.max_epochs, max_steps=tr.max_steps,
+        check_val_every_n_epoch=tr.val_every_n_epochs, log_every_n_steps=tr.log_every_n_steps,
+        gradient_clip_val=tr.gradient_clip_val, accumulate_grad_batches=tr.accumulate_grad_batches,
+        fast_dev_run=tr.fast_dev_run, limit_train_batches=tr.limit_train_batches,
+        limit_val_batches=tr.limit_val_batches, deterministic=tr.deterministic, default_root_dir=str(run_dir),
+        logger=TensorBoardLogger(save_dir=str(run_dir), name="tensorboard", version=""),
+        callbacks=[checkpoint],
+        enable_progress_bar=tr.progress_bar,
+    )
+
+
+def train(cfg: DictConfig, run_dir: Optional[Path] = None) -> dict:
+    """Train ``cfg.model`` on ``cfg.dataset``; returns ``{"run_dir", "last", "best", "metrics"}``.
+
+    A NaN or infinite loss raises `NonFiniteLossError` (with the path of the last good checkpoint in the log).
+    """
+    run_dir = Path(run_dir) if run_dir is not None else run_directory(cfg)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    if cfg.hardware.threads:
+        torch.set_num_threads(int(cfg.hardware.threads))
+    L.seed_everything(cfg.seed, workers=True)
+    ckpt = resolve_checkpoint(cfg.ckpt_path, cfg, run_dir)
+    (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
+    module = build_module(cfg)
+    if hasattr(module, "latents_file"):  # stage 2: encode the dataset with the frozen stage-1 checkpoints first
+        from fourd.data.datamodule import FourDDataModule
+        from fourd.pipeline.latents import ensure_latents
+
+        module.latents_file = module.latents_file or str(run_dir / "latents.npz")
+        ensure_latents(module.latents_file, module.stage1["sdf"], module.stage1["deformation"],
+                       FourDDataModule(cfg.dataset, seed=cfg.seed, progress=False))
+    datamodule = build_datamodule(cfg, module)
+    trainer = build_trainer(cfg, run_dir, module.monitor)
+    try:
+        trainer.fit(module, datamodule=datamodule, ckpt_path=ckpt, weights_only=True)
+    except NonFiniteLossError:
+        last = run_dir / "checkpoints" / "last.ckpt"
+        log.error("stopped: non-finite loss; last good checkpoint: %s", last if last.exists() else "none yet")
+        raise
+    cb = trainer.checkpoint_callback
+    metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if torch.is_tensor(v) and v.numel() == 1}
+    return {"run_dir": str(run_dir), "last": cb.last_model_path or None, "best": cb.best_model_path or None,
+            "metrics": metrics, "global_step": trainer.global_step}

@@ -1,0 +1,1 @@
+"""LightningModules ("systems"): they only wire networks, losses, logging and optimisers."""

@@ -1,0 +1,88 @@
+"""What every system shares: optimiser / scheduler from partial configs, the non-finite-loss guard, the config
+stored in each checkpoint (so a checkpoint rebuilds its own network), and TensorBoard helpers."""
+
+from __future__ import annotations
+
+from typing import Any, Callable, Dict, Optional
+
+import lightning as L
+import numpy as np
+import torch
+
+
+class NonFiniteLossError(RuntimeError):
+    """A loss became NaN or infinite; the run stops before the bad step changes any weight."""
+
+
+class BaseModule(L.LightningModule):
+    """``optimizer``: a partial taking the parameters (``torch.optim.Adam``, ``_partial_: true``); ``scheduler``: a
+    partial taking the optimiser, stepped once per epoch, or None."""
+
+    #: the metric that picks the best checkpoint (lower is better)
+    monitor: str = "val/loss"
+
+    def __init__(self, *, optimizer: Callable, scheduler: Optional[Callable] = None):
+        super().__init__()
+        self.optimizer_factory = optimizer
+        self.scheduler_factory = scheduler
+        #: the full run config (plain containers), written into every checkpoint by train.py
+        self.fourd_config: Optional[Dict[str, Any]] = None
+
+    def configure_optimizers(self):
+        opt = self.optimizer_factory([p for p in self.parameters() if p.requires_grad])
+        if self.scheduler_factory is None:
+            return opt
+        return {"optimizer": opt, "lr_scheduler": {"scheduler": self.scheduler_factory(opt), "interval": "epoch"}}
+
+    def check_finite(self, loss: torch.Tensor, parts: Dict[str, torch.Tensor]) -> None:
+        if not torch.isfinite(loss):
+            detail = ", ".join(f"{k}={float(v):.4g}" for k, v in parts.items())
+            raise NonFiniteLossError(
+                f"{type(self).__name__}: the training loss is {float(loss)} at epoch {self.current_epoch}, "
+                f"global step {self.global_step} ({detail}). The run stopped before this step changed any weight; "
+                "the last good checkpoint is kept. Lower the learning rate or check the data."
+            )
+
+    def on_save_checkpoint(self, checkpoint: Dict[str, Any]) -> None:
+        if self.fourd_config is not None:
+            checkpoint["fourd_config"] = self.fourd_config
+
+    def on_train_epoch_start(self) -> None:
+        opt = self.optimizers()
+        opt = opt[0] if isinstance(opt, list) else opt
+        self.log("train/lr", opt.param_groups[0]["lr"], on_step=False, on_epoch=True, batch_size=1)
+
+    # ---------------------------------------------------------------------------------------------- TensorBoard
+    @property
+    def tensorboard(self):
+        """The TensorBoard SummaryWriter, or None when no TensorBoard logger is attached."""
+        from lightning.pytorch.loggers import TensorBoardLogger
+
+        for logger in self.loggers:
+            if isinstance(logger, TensorBoardLogger):
+                return logger.experiment
+        return None
+
+    def log_image(self, tag: str, image: np.ndarray) -> None:
+        tb = self.tensorboard
+        if tb is not None:
+            tb.add_image(tag, image, self.global_step, dataformats="HWC")
+
+    def log_mesh(self, tag: str, vertices: np.ndarray, faces: np.ndarray, colors: Optional[np.ndarray] = None) -> None:
+        tb = self.tensorboard
+        if tb is not None and len(faces):
+            kw = {}
+            if colors is not None:
+                kw["colors"] = torch.as_tensor((np.asarray(colors) * 255).astype(np.uint8))[None]
+            tb.add_mesh(tag, vertices=torch.as_tensor(vertices)[None], faces=torch.as_tensor(faces.astype(np.int32))[None],
+                        global_step=self.global_step, **kw)
+
+    def visual_epoch(self, every: int) -> bool:
+        """Whether this validation pass draws pictures (every ``every`` epochs; never in sanity checking)."""
+        return every > 0 and not self.trainer.sanity_checking and (self.current_epoch % every == 0 or self.trainer.fast_dev_run)
+
+
+def val_dataset(module: L.LightningModule, split: str = "val"):
+    """The split's `FourDDataset` when the module trains under a `FourDDataModule`, else None."""
+    dm = getattr(module.trainer, "datamodule", None)
+    return dm.dataset(split) if dm is not None and hasattr(dm, "dataset") else None

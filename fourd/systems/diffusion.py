@@ -1,0 +1,165 @@
+"""`LatentDiffusionModule`: stage 2, diffusion over z = [s | m] encoded by the frozen stage-1 networks (Sec. 3.2)."""
+
+from __future__ import annotations
+
+from typing import Callable, Dict, Optional
+
+import torch
+from torch import nn
+
+from fourd.diffusion import GaussianDiffusion
+from fourd.systems.base import BaseModule
+
+
+class LatentDiffusionModule(BaseModule):
+    """Args:
+        prior: the denoiser (`fourd.nn.prior.PriorTransformer`), with the `fourd.diffusion` model interface.
+        diffusion: the `GaussianDiffusion` process (schedule, objective, samplers).
+        stage1: ``{"sdf": run folder or .ckpt, "deformation": run folder or .ckpt}``, the frozen stage-1 systems.
+        latents_file: where the encoded latents live (made by train.py when missing or stale).
+        shape_dim, num_parts, motion_dim: the latent layout, z = [s (shape_dim) | m (num_parts x motion_dim)].
+        condition: ``"none"`` (unconditional) or ``"pointcloud"`` (the batch's ``condition_points``).
+        condition_encoder: the point-cloud encoder (`fourd.nn.condition.PointCloudEncoder`) when conditional.
+        condition_dropout: probability of dropping the condition per sample (classifier-free guidance).
+        sampler: ``{"name": ddpm|ddim, "steps", "eta", "guidance_scale"}`` for previews and generation.
+        sample_every_n_epochs: draw generated samples into TensorBoard every so many epochs (0: never).
+        num_preview_samples, preview_resolution, preview_frames: their number, mesh resolution and frames.
+    """
+
+    monitor = "val/loss"
+
+    def __init__(self, prior: nn.Module, diffusion: GaussianDiffusion, *, optimizer: Callable,
+                 scheduler: Optional[Callable] = None, stage1: Dict[str, str], latents_file: str,
+                 shape_dim: int, num_parts: int, motion_dim: int, condition: str = "none",
+                 condition_encoder: Optional[nn.Module] = None, condition_dropout: float = 0.1,
+                 sampler: Optional[Dict] = None, sample_every_n_epochs: int = 100, num_preview_samples: int = 2,
+                 preview_resolution: int = 64, preview_frames: int = 6):
+        super().__init__(optimizer=optimizer, scheduler=scheduler)
+        if condition not in ("none", "pointcloud"):
+            raise ValueError(f"model.condition must be 'none' or 'pointcloud' for diffusion, got {condition!r}")
+        if condition == "pointcloud" and condition_encoder is None:
+            raise ValueError("model.condition=pointcloud needs model.condition_encoder")
+        self.prior = prior
+        self.diffusion = diffusion
+        self.condition = condition
+        self.condition_encoder = condition_encoder if condition == "pointcloud" else None
+        self.condition_dropout = condition_dropout
+        self.stage1 = dict(stage1)
+        self.latents_file = latents_file
+        self.shape_dim, self.num_parts, self.motion_dim = shape_dim, num_parts, motion_dim
+        self.latent_dim = shape_dim + num_parts * motion_dim
+        self.sampler = {"name": "ddim", "steps": 50, "eta": 0.0, "guidance_scale": 1.0, **(sampler or {})}
+        self.sample_every_n_epochs = sample_every_n_epochs
+        self.num_preview_samples = num_preview_samples
+        self.preview_resolution = preview_resolution
+        self.preview_frames = preview_frames
+        self.register_buffer("latent_mean", torch.zeros(self.latent_dim))
+        self.register_buffer("latent_std", torch.ones(self.latent_dim))
+        self.register_buffer("stats_set", torch.tensor(False))
+        self._stage1_cache = None
+
+    def datamodule_kwargs(self) -> Dict[str, str]:
+        return {"latents": self.latents_file}
+
+    def setup(self, stage: Optional[str] = None) -> None:
+        dm = getattr(self.trainer, "datamodule", None) if self._trainer is not None else None
+        if stage == "fit" and dm is not None and not bool(self.stats_set):
+            dm.setup(stage)
+            mean, std = (torch.as_tensor(dm.latent_stats[k]) for k in ("mean", "std"))
+            if mean.shape != (self.latent_dim,):
+                raise ValueError(f"latents in {self.latents_file} have {mean.shape[0]} dimensions; the model expects "
+                                 f"shape_dim + num_parts * motion_dim = {self.latent_dim}")
+            self.latent_mean.copy_(mean)
+            self.latent_std.copy_(std)
+            self.stats_set.fill_(True)
+
+    # ------------------------------------------------------------------------------------------ latents
+    def normalize(self, z: torch.Tensor) -> torch.Tensor:
+        return (z - self.latent_mean) / self.latent_std
+
+    def denormalize(self, x: torch.Tensor) -> torch.Tensor:
+        return x * self.latent_std + self.latent_mean
+
+    def split_latent(self, z: torch.Tensor):
+        """z (B, D) -> shape (B, shape_dim), motion (B, num_parts, motion_dim)."""
+        return z[:, : self.shape_dim], z[:, self.shape_dim :].reshape(-1, self.num_parts, self.motion_dim)
+
+    def encode_condition(self, points: Optional[torch.Tensor]) -> Optional[torch.Tensor]:
+        """points (B, C, 3) -> condition tokens (B, M, cond_dim), or None when unconditional."""
+        if self.condition_encoder is None or points is None:
+            return None
+        return self.condition_encoder(points)
+
+    # ------------------------------------------------------------------------------------------ training
+    def losses(self, batch, generator: Optional[torch.Generator] = None) -> Dict[str, torch.Tensor]:
+        x0 = self.normalize(batch["latent"])
+        cond = self.encode_condition(batch.get("condition_points"))
+        loss = self.diffusion.training_loss(self.prior, x0, cond=cond,
+                                            cond_mask_prob=self.condition_dropout if cond is not None else 0.0,
+                                            generator=generator)
+        return {"loss": loss}
+
+    def training_step(self, batch, batch_idx):
+        parts = self.losses(batch)
+        self.check_finite(parts["loss"], parts)
+        self.log("train/loss", parts["loss"], prog_bar=True, on_step=True, on_epoch=True, batch_size=len(batch["latent"]))
+        return parts["loss"]
+
+    def validation_step(self, batch, batch_idx):
+        gen = torch.Generator(device=self.device).manual_seed(1000 + batch_idx)  # the same noise every epoch
+        parts = self.losses(batch, generator=gen)
+        self.log("val/loss", parts["loss"], prog_bar=True, on_epoch=True, batch_size=len(batch["latent"]), sync_dist=True)
+        if batch_idx == 0 and self.visual_epoch(self.sample_every_n_epochs) and self.tensorboard is not None:
+            self._previews(batch)
+
+    # ------------------------------------------------------------------------------------------ sampling
+    @torch.no_grad()
+    def sample(self, num: int, *, condition_points: Optional[torch.Tensor] = None, seed: int = 0,
+               sampler: Optional[Dict] = None) -> torch.Tensor:
+        """``num`` latents z (num, D), denormalised; ``condition_points`` (num, C, 3) when conditional."""
+        opts = {**self.sampler, **(sampler or {})}
+        cond = self.encode_condition(condition_points)
+        gen = torch.Generator(device=self.device).manual_seed(seed)
+        x = self.diffusion.sample(self.prior, (num, self.latent_dim), sampler=opts["name"], steps=opts["steps"],
+                                  eta=opts["eta"], cond=cond, guidance_scale=opts["guidance_scale"] if cond is not None else 1.0,
+                                  generator=gen, device=self.device)
+        return self.denormalize(x)
+
+    def stage1_nets(self):
+        """The frozen stage-1 networks (SDF, deformation), loaded once from ``stage1``."""
+        if self._stage1_cache is None:
+            from fourd.systems.deformation import DeformationModule
+            from fourd.systems.sdf import SDFModule
+            from fourd.systems.stage1 import load_module
+
+            sdf = load_module(self.stage1["sdf"], expected=SDFModule, device=self.device).net
+            dfm = load_module(self.stage1["deformation"], expected=DeformationModule, device=self.device).net
+            self._stage1_cache = (sdf, dfm)
+        return self._stage1_cache
+
+    def decode(self, z: torch.Tensor, num_frames: int = 16, *, resolution: int = 128, **kwargs):
+        """z (D,) -> ``{"sequence": MeshSequence, "weights": (N, K)}`` (see `fourd.systems.stage1.decode_latent`)."""
+        from fourd.systems.stage1 import decode_latent
+
+        sdf, dfm = self.stage1_nets()
+        shape, motion = self.split_latent(z[None])
+        times = torch.linspace(0, 1, num_frames, device=z.device)
+        return decode_latent(sdf, dfm, shape[0], motion[0], times, resolution=resolution, **kwargs)
+
+    def _previews(self, batch) -> None:
+        from fourd.io.preview import comparison_image
+
+        n = min(self.num_preview_samples, len(batch["latent"]))
+        cond = batch["condition_points"][:n] if self.condition_encoder is not None else None
+        z = self.sample(n, condition_points=cond, seed=0)
+        rows = []
+        for i in range(n):
+            try:
+                seq = self.decode(z[i], self.preview_frames, resolution=self.preview_resolution)["sequence"]
+            except ValueError:
+                continue  # an early model may decode no surface
+            rows.append((f"sample {i}", seq))
+            if cond is not None:
+                rows.append((f"condition {i}", cond[i].cpu().numpy()[None].repeat(self.preview_frames, 0)))
+        if rows:
+            self.log_image("val/samples", comparison_image(rows, num_frames=self.preview_frames, size=128))
