@@ -2,10 +2,10 @@
 defaults:
   - train_schema
   - _self_
-  - model: sdf
   - dataset: synthetic
   - task: unconditional
   - hardware: cpu
+  - model: sdf            # after dataset: a model's paper batch size overrides the dataset's default
   - experiment: null
   - debug: null
 

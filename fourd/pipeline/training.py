@@ -83,12 +83,17 @@ def train(cfg: DictConfig, run_dir: Optional[Path] = None) -> dict:
     A NaN or infinite loss raises `NonFiniteLossError` (with the path of the last good checkpoint in the log).
     """
     run_dir = Path(run_dir) if run_dir is not None else run_directory(cfg)
+    ckpt = resolve_checkpoint(cfg.ckpt_path, cfg, run_dir)
+    if ckpt is not None and Path(ckpt).parent.name == "checkpoints":
+        # resume inside the checkpoint's own run folder: TensorBoard curves and best-checkpoint tracking continue
+        run_dir = Path(ckpt).parent.parent
+        log.info("resuming %s in its run folder %s", ckpt, run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     if cfg.hardware.threads:
         torch.set_num_threads(int(cfg.hardware.threads))
     L.seed_everything(cfg.seed, workers=True)
-    ckpt = resolve_checkpoint(cfg.ckpt_path, cfg, run_dir)
-    (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
+    (run_dir / ("config.yaml" if ckpt is None else f"config-resumed-{time.strftime('%Y%m%d-%H%M%S')}.yaml")).write_text(
+        OmegaConf.to_yaml(cfg, resolve=True))
     module = build_module(cfg)
     if hasattr(module, "latents_file"):  # stage 2: encode the dataset with the frozen stage-1 checkpoints first
         from fourd.data.datamodule import FourDDataModule

@@ -36,7 +36,7 @@ class BaseModule(L.LightningModule):
 
     def check_finite(self, loss: torch.Tensor, parts: Dict[str, torch.Tensor]) -> None:
         if not torch.isfinite(loss):
-            detail = ", ".join(f"{k}={float(v):.4g}" for k, v in parts.items())
+            detail = ", ".join(f"{k}={float(v.detach()):.4g}" for k, v in parts.items())
             raise NonFiniteLossError(
                 f"{type(self).__name__}: the training loss is {float(loss)} at epoch {self.current_epoch}, "
                 f"global step {self.global_step} ({detail}). The run stopped before this step changed any weight; "
