@@ -1,0 +1,30 @@
+# Generate 4D shapes from a stage-2 checkpoint (paper Sec. 3.3): unconditional, or conditioned on point clouds
+# when the checkpoint was trained with task=pointcloud_conditional (the checkpoint decides).
+name: sample
+checkpoint: ???           # diffusion run folder (its checkpoints/best-*.ckpt, else last.ckpt) or a .ckpt file
+prefer: best              # in a run folder: best | last
+num_samples: 4            # per condition when conditional
+batch_size: 4             # latents sampled together; batch b uses seed + b
+num_frames: 16            # any T: frames at t = linspace(0, 1, T)
+resolution: 128           # marching-cubes grid samples per axis
+method: hierarchical      # hierarchical | dense extraction
+mode: ours                # ours: one extraction per sequence | per_frame: timing baseline only
+batch_points: 65536       # SDF points per network call
+precision: fp32           # fp32 | bf16 | fp16 (CUDA) for the field evaluation
+seed: 0
+sampler:                  # null: the checkpoint's own setting
+  name: null              # ddpm | ddim
+  steps: null
+  eta: null
+  guidance_scale: null    # classifier-free guidance (conditional checkpoints)
+condition: null           # null | test_split | a .ply/.xyz/.npy/.obj/.npz point cloud or mesh file
+num_conditions: 4         # test_split: the first this many test items
+condition_points: 2048    # points of a condition file (surface samples of a mesh, subsample of a cloud)
+box_size: 0.9             # condition files are normalised like the training data: largest side -> box_size
+dataset_source: config    # test_split items from: config (evaluate's dataset=...) | checkpoint (its training dataset)
+device: cpu               # cpu | cuda | auto
+formats: [glb, obj, anime, npz]
+subdir: samples           # exports go to <run folder>/<subdir>/
+fps: 10
+preview_frames: 6
+preview_size: 160
