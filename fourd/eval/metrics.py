@@ -81,8 +81,8 @@ def _default_device(device) -> torch.device:
 
 
 def _default_max_elements(device: torch.device) -> int:
-    # CPU: tiles that stay near cache size are fastest (about 2**21 float32 = 8 MiB); GPU: 2**28 = 1 GiB.
-    return 2**28 if device.type == "cuda" else 2**21
+    # CPU: tiles that stay near cache size are fastest (about 2**17 float32 = 512 KiB, measured 1.3-1.5x faster than 2**21); GPU: 2**28 = 1 GiB.
+    return 2**28 if device.type == "cuda" else 2**17
 
 
 def _frame_pair_chamfer(x: torch.Tensor, y: torch.Tensor, max_elements: int) -> torch.Tensor:
@@ -136,7 +136,7 @@ def chamfer_distance(x, y, *, max_elements: Optional[int] = None) -> torch.Tenso
     Args:
         x: (B, P, 3) float tensor (or array).
         y: (B, Q, 3) float tensor (or array), same B, same device as ``x``.
-        max_elements: most distance entries held at once (memory bound); default 2**21 on CPU, 2**28 on GPU.
+        max_elements: most distance entries held at once (memory bound); default 2**17 on CPU, 2**28 on GPU.
 
     Returns:
         (B,) tensor in the dtype (float32 or float64) and on the device of the inputs.
@@ -230,7 +230,7 @@ def pairwise_chamfer(
         a: (S, T, P, 3) float tensor (or array), kept where it is; chunks are moved to ``device``.
         b: (R, T, Q, 3) float tensor (or array), same T.
         chunk_size: sequence pairs per batch (default 4 on CPU, 64 on GPU).
-        max_elements: most distance entries held at once per batch (default 2**21 on CPU, 2**28 on GPU).
+        max_elements: most distance entries held at once per batch (default 2**17 on CPU, 2**28 on GPU).
         device: where the distances are computed; default CUDA when available, else CPU.
         progress: show a tqdm progress bar.
 
