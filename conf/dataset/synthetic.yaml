@@ -13,7 +13,7 @@ generate:
 preprocess:
   num_frames: 16
   frame_sampling: even
-  num_vertices: 1024
+  num_vertices: 512
   num_uniform: 16384
   num_surface: 8192
   surface_noise_std: [0.01, 0.001]
@@ -24,5 +24,5 @@ split:
   group_by: sequence
 preprocess_workers: 2
 batch_size: 4
-sdf_points_per_item: 4096
+sdf_points_per_item: 2048
 occupancy_points_per_item: 2048

@@ -11,6 +11,7 @@ model:
     encoder_hidden: 32
     encoder_blocks: 3
     encoder_unet: false
+    encoder_reduce: mean      # 2x faster than max pooling on CPU
     decoder_layers: 5
     decoder_hidden: 128
 dataset:

@@ -11,6 +11,7 @@ model:
     encoder_hidden: 128
     encoder_blocks: 5
     encoder_unet: true
+    encoder_reduce: max        # pooling between PointNet blocks (ConvONet: max)
     unet_depth: 4
     unet_base_channels: 32
     ae_channels: [128, 256, 256, 256]

@@ -16,6 +16,7 @@ import torch
 from torch import Tensor
 
 from fourd.ops.rotations import quaternion_conjugate, quaternion_multiply, quaternion_to_matrix
+from fourd.ops.shapes import check_shape
 
 __all__ = [
     "transforms_to_affine",
@@ -29,23 +30,7 @@ SKINNING_METHODS = ("lbs", "dqs")
 
 
 def _check(name: str, x: Tensor, dims: tuple, sizes: dict) -> None:
-    """Check ``x`` against ``dims`` (ints are fixed sizes, strings are named sizes shared via ``sizes``)."""
-    want = "(" + ", ".join(str(d) for d in dims) + ")"
-    if not isinstance(x, Tensor):
-        raise TypeError(f"{name} must be a torch.Tensor of shape {want}, got {type(x).__name__}")
-    if x.ndim != len(dims):
-        raise ValueError(f"{name} must have shape {want}, got {tuple(x.shape)}")
-    for d, s in zip(dims, x.shape):
-        if isinstance(d, int):
-            if d != s:
-                raise ValueError(f"{name} must have shape {want}, got {tuple(x.shape)}")
-        elif d in sizes and sizes[d][0] != s:
-            seen, other = sizes[d]
-            raise ValueError(f"{name} has {d}={s} (shape {tuple(x.shape)}) but {other} has {d}={seen}")
-        else:
-            sizes.setdefault(d, (s, name))
-    if not x.is_floating_point():
-        raise ValueError(f"{name} must be floating point, got {x.dtype}")
+    check_shape(name, x, dims, sizes, floating=True)
 
 
 def _check_skin_args(vertices, weights, centers, transforms) -> dict:

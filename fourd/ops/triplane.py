@@ -15,6 +15,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from fourd.ops.shapes import check_shape
+
 __all__ = [
     "PLANES",
     "normalize_coordinates",
@@ -32,20 +34,7 @@ _UPPER = 1.0 - 1e-6
 
 
 def _check(name: str, x: Tensor, dims: tuple, sizes: dict) -> None:
-    want = "(" + ", ".join(str(d) for d in dims) + ")"
-    if not isinstance(x, Tensor):
-        raise TypeError(f"{name} must be a torch.Tensor of shape {want}, got {type(x).__name__}")
-    if x.ndim != len(dims):
-        raise ValueError(f"{name} must have shape {want}, got {tuple(x.shape)}")
-    for d, s in zip(dims, x.shape):
-        if isinstance(d, int):
-            if d != s:
-                raise ValueError(f"{name} must have shape {want}, got {tuple(x.shape)}")
-        elif d in sizes and sizes[d][0] != s:
-            seen, other = sizes[d]
-            raise ValueError(f"{name} has {d}={s} (shape {tuple(x.shape)}) but {other} has {d}={seen}")
-        else:
-            sizes.setdefault(d, (s, name))
+    check_shape(name, x, dims, sizes, floating=False)
 
 
 def _check_planes(planes: dict, sizes: dict) -> None:

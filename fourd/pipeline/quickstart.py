@@ -1,0 +1,115 @@
+"""The quickstart: every stage of the method on the embedded synthetic dataset, in one run folder.
+
+    python -m fourd.pipeline.quickstart [key=value ...]     (keys of conf/quickstart.yaml, OmegaConf dotlist)
+
+Each training stage is a normal train.py run composed from conf/train.yaml through Hydra's compose API, so what
+the quickstart does is exactly what the command lines do; the run folders are
+``outputs/quickstart/<time>/{sdf,deformation,diffusion}``, the samples and the retargeting example beside them.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+
+import torch
+from omegaconf import OmegaConf
+
+CONF_DIR = Path(__file__).resolve().parents[2] / "conf"
+log = logging.getLogger("fourd.quickstart")
+
+
+def _train(stage_overrides, run_dir: Path) -> dict:
+    from hydra import compose, initialize_config_dir
+
+    from fourd.pipeline.training import train
+
+    with initialize_config_dir(str(CONF_DIR), version_base="1.3"):
+        cfg = compose("train", list(stage_overrides))
+    t0 = time.perf_counter()
+    result = train(cfg, run_dir)
+    result["seconds"] = round(time.perf_counter() - t0, 1)
+    log.info("%s: %s", run_dir.name, {k: result[k] for k in ("last", "best", "seconds")})
+    return result
+
+
+def run(cfg) -> dict:
+    from fourd.data.datamodule import FourDDataModule
+    from fourd.io.export import export_sequence
+    from fourd.io.preview import save_comparison, save_gif, save_strip
+    from fourd.pipeline.generate import generate
+    from fourd.pipeline.retarget import retarget
+    from fourd.systems.diffusion import LatentDiffusionModule
+    from fourd.systems.stage1 import load_module
+
+    root = Path(cfg.output_dir) / "quickstart" / time.strftime("%Y-%m-%d_%H-%M-%S")
+    root.mkdir(parents=True, exist_ok=True)
+    summary = {"run_dir": str(root)}
+    common = [f"dataset={cfg.dataset}", f"output_dir={cfg.output_dir}", *cfg.common]
+    t_start = time.perf_counter()
+    sdf = _train(common + list(cfg.sdf), root / "sdf")
+    deformation = _train(common + list(cfg.deformation), root / "deformation")
+    stage1 = [f"model.stage1.sdf={sdf['best']}", f"model.stage1.deformation={deformation['best']}"]
+    sizes = _latent_layout(sdf["best"], deformation["best"])
+    diffusion = _train(common + list(cfg.diffusion) + stage1 + sizes, root / "diffusion")
+    summary["stages"] = {"sdf": sdf, "deformation": deformation, "diffusion": diffusion}
+
+    module = load_module(diffusion["best"], expected=LatentDiffusionModule)
+    s = cfg.samples
+    samples = generate(module, s.num_samples, num_frames=s.num_frames, resolution=s.resolution, seed=s.seed)
+    out = root / "samples"
+    good = []
+    for i, sample in enumerate(samples):
+        if sample.sequence is None:
+            log.warning("sample %d: %s", i, sample.error)
+            continue
+        export_sequence(sample.sequence, out, f"sample_{i:03d}", formats=list(s.formats))
+        save_gif(out / f"sample_{i:03d}.gif", sample.sequence)
+        good.append((f"sample {i}", sample.sequence))
+    if good:
+        summary["samples_preview"] = str(save_comparison(out / "samples.png", good, num_frames=6, size=160))
+    summary["samples"] = {"generated": len(samples), "with_surface": len(good),
+                          "extract_seconds_mean": float(sum(x.extract_seconds for x in samples) / len(samples))}
+
+    # retargeting: one test sequence's motion on two other test shapes
+    r = cfg.retarget
+    sdf_net, def_net = module.stage1_nets()
+    dm = FourDDataModule(OmegaConf.load(CONF_DIR / "dataset" / f"{cfg.dataset}.yaml"), progress=False)
+    test = dm.dataset("test")
+    motion = test.get_mesh(r.motion_item)
+    rows = [(f"motion: {test.names[r.motion_item]}", motion)]
+    for j in r.shape_items:
+        shape = test.get_mesh(j)
+        moved = retarget(sdf_net, def_net, shape_source=shape, motion_source=motion, resolution=r.resolution)
+        export_sequence(moved, root / "retarget", f"{test.names[j]}__with__{test.names[r.motion_item]}", formats=["glb", "npz"])
+        rows += [(f"shape: {test.names[j]}", shape.select_frames([0] * motion.num_frames)), ("retargeted", moved)]
+    summary["retarget_preview"] = str(save_comparison(root / "retarget" / "retarget.png", rows, num_frames=6, size=140))
+    summary["seconds"] = round(time.perf_counter() - t_start, 1)
+    (root / "summary.json").write_text(json.dumps(summary, indent=1, default=str))
+    print(json.dumps({k: summary[k] for k in ("run_dir", "samples", "samples_preview", "retarget_preview", "seconds")
+                      if k in summary}, indent=1))
+    return summary
+
+
+def _latent_layout(sdf_ckpt, deformation_ckpt) -> list:
+    """model.shape_dim / num_parts / motion_dim overrides read from the stage-1 checkpoints' own configs."""
+    s = torch.load(sdf_ckpt, map_location="cpu", weights_only=True)["fourd_config"]["model"]["net"]
+    d = torch.load(deformation_ckpt, map_location="cpu", weights_only=True)["fourd_config"]["model"]["net"]
+    return [f"model.shape_dim={s['latent_dim']}", f"model.num_parts={d['num_parts']}", f"model.motion_dim={d['latent_dim']}"]
+
+
+def main(argv=None) -> None:
+    logging.basicConfig(level=logging.INFO, format="[%(asctime)s][%(name)s] %(message)s")
+    import fourd.config  # noqa: F401  (schemas and resolvers)
+
+    base = OmegaConf.load(CONF_DIR / "quickstart.yaml")
+    OmegaConf.set_struct(base, True)  # a misspelled key is an error that names it
+    cfg = OmegaConf.merge(base, OmegaConf.from_dotlist(list(argv or sys.argv[1:])))
+    run(cfg)
+
+
+if __name__ == "__main__":
+    main()
