@@ -1,0 +1,53 @@
+"""``command=completion``: 4D completion of a split's noisy point tracks, with the paper's Table 2 metrics."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+from fourd.data.datamodule import FourDDataModule
+from fourd.pipeline.complete import evaluate_completion
+from fourd.systems.deformation import DeformationModule
+from fourd.systems.sdf import SDFModule
+from fourd.systems.stage1 import load_module
+
+log = logging.getLogger(__name__)
+
+
+def run(cfg, run_dir: Path) -> dict:
+    c = cfg.command
+    sdf = load_module(c.sdf, expected=SDFModule, device=c.device)
+    dfm = load_module(c.deformation, expected=DeformationModule, device=c.device)
+    for what, module in (("sdf", sdf), ("deformation", dfm)):
+        if getattr(module, "input_key", "vertices") != "input_points":
+            log.warning("command.%s=%s was trained with input_key=%r, not 'input_points' (task=completion)",
+                        what, module.checkpoint_path, module.input_key)
+    dataset = FourDDataModule(cfg.dataset, seed=cfg.seed).dataset(c.split)
+    result = evaluate_completion(
+        sdf, dfm, dataset, resolution=c.resolution, num_surface_points=c.num_surface_points, max_items=c.max_items,
+        out_dir=run_dir, save_previews=c.previews, preview_frames=c.preview_frames, motion_centers=c.motion_centers,
+        method=c.method, batch_points=c.batch_points, precision=c.precision, empty_surface=c.empty_surface,
+        seed=cfg.seed, method_name=c.method_name)
+    _log_tensorboard(run_dir / "tensorboard", result)
+    m = result["metrics"]
+    return {"split": c.split, "iou": m["iou"], "chamfer_l1": m["chamfer_l1"], "correspondence": m["correspondence"],
+            "num_items": m["num_items"], "num_empty": m["num_empty"], "metrics_file": result["metrics_file"],
+            "items": result["items"], "table": result["table"], "previews": result["previews"],
+            "input_keys": {"sdf": sdf.input_key, "deformation": dfm.input_key}}
+
+
+def _log_tensorboard(log_dir: Path, result: dict) -> None:
+    """Scalars test/iou, test/chamfer_l1, test/correspondence (step 0) and their per-frame means (step = frame)."""
+    from torch.utils.tensorboard import SummaryWriter
+
+    m = result["metrics"]
+    writer = SummaryWriter(log_dir=str(log_dir))
+    try:
+        for key in ("iou", "chamfer_l1", "correspondence"):
+            if m.get(key) is not None:
+                writer.add_scalar(f"test/{key}", m[key], 0)
+            for t, v in enumerate(m.get(f"{key}_per_frame", [])):
+                writer.add_scalar(f"test/{key}_per_frame", v, t)
+        writer.add_text("test/table2", result["table_markdown"], 0)
+    finally:
+        writer.close()

@@ -1,0 +1,237 @@
+"""4D completion (paper Table 2; Occupancy Flow / CaDeX protocol): noisy tracked points in, a fixed-topology
+`MeshSequence` out, and the evaluation loop over a dataset split.
+
+Completion runs the two stage-1 representations trained with ``task=completion`` (``input_key=input_points``):
+
+1. shape: ``s = f_p(input_points[0])`` — the SDF encoder reads the frame-0 input points;
+2. one mesh extraction of the SDF decoded from ``s`` (frame 0, :func:`fourd.systems.sdf.latent_mesh`);
+3. skinning weights ``W = g(V0)`` and part centres ``c = centres(V0, W)`` on that mesh's vertices ``V0``;
+4. motion ``m = encode_motion(input_points, c_motion)``; ``c_motion`` is, by default (``motion_centers="mesh"``),
+   the mesh's centres ``c``: in training (`DeformationModule.forward_batch` with ``input_key=input_points``) the
+   centres the motion encoder samples at come from the *clean* frame-0 vertices, whose stand-in at inference is
+   the extracted mesh, not the noisy input points. ``motion_centers="input"`` takes them from the skinning
+   predictor run on the frame-0 input points instead (the decoder and skinning still use ``c``);
+5. transforms ``T(t)`` at ``times`` decoded from ``m`` and ``c``; linear blend skinning of ``V0``.
+
+Every frame shares the one face list of step 2.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+from typing import Dict, Optional
+
+import numpy as np
+import torch
+
+from fourd.data.formats import MeshSequence, atomic_path
+from fourd.eval.metrics import completion_metrics, format_table2
+from fourd.systems.sdf import latent_mesh
+
+log = logging.getLogger(__name__)
+
+MOTION_CENTERS = ("mesh", "input")
+METRIC_KEYS = ("iou", "chamfer_l1", "correspondence")
+
+__all__ = ["EmptySurfaceError", "MOTION_CENTERS", "complete", "evaluate_completion", "summarize_rows"]
+
+
+class EmptySurfaceError(ValueError):
+    """The SDF decoded from the input points has no zero level set inside the cube: nothing to complete."""
+
+
+def _check_input_points(input_points) -> torch.Tensor:
+    if not isinstance(input_points, torch.Tensor):
+        raise ValueError(f"input_points must be a torch.Tensor (T, I, 3) float, got {type(input_points).__name__}")
+    if input_points.ndim != 3 or input_points.shape[-1] != 3 or input_points.shape[0] < 1 or input_points.shape[1] < 1:
+        raise ValueError(f"input_points must have shape (T, I, 3) with T, I >= 1, got {tuple(input_points.shape)}")
+    if not torch.is_floating_point(input_points):
+        raise ValueError(f"input_points must be float, got {input_points.dtype}")
+    if not torch.isfinite(input_points).all():
+        raise ValueError("input_points contain NaN or infinite coordinates")
+    return input_points.float()
+
+
+@torch.inference_mode()
+def complete(sdf_net, deformation_net, input_points: torch.Tensor, *, resolution: int = 128,
+             times: Optional[torch.Tensor] = None, motion_centers: str = "mesh", method: str = "hierarchical",
+             batch_points: int = 65536, precision: str = "fp32") -> Dict[str, object]:
+    """Complete one point-cloud sequence into a fixed-topology mesh sequence.
+
+    Args:
+        sdf_net: the `SDFNet` of a completion SDF checkpoint (``encode`` reads (1, I, 3) points).
+        deformation_net: the `DeformationNet` of a completion deformation checkpoint.
+        input_points: (T, I, 3) float tensor, the same I (noisy) surface points tracked over T frames.
+        resolution: marching-cubes samples per axis of the one frame-0 extraction.
+        times: (T',) float tensor in [0, 1], the times to produce frames at; default ``linspace(0, 1, T)``.
+        motion_centers: where the motion encoder's part centres come from, "mesh" (default, as in training) or
+            "input" (see the module docstring).
+        method, batch_points, precision: mesh extraction options (`fourd.ops.extract.extract_mesh`).
+
+    Returns:
+        ``{"sequence": MeshSequence (vertices (T', N, 3) float32, faces (F, 3) int64), "weights": (N, K) float32,
+        "centers": (K, 3) float32, "transforms": (T', K, 7) float32, "shape": (Ds,) float32,
+        "motion": (K, Dm) float32}`` (numpy arrays).
+
+    Raises:
+        EmptySurfaceError (a ValueError): the decoded SDF has no surface inside the cube.
+    """
+    pts = _check_input_points(input_points)
+    if motion_centers not in MOTION_CENTERS:
+        raise ValueError(f"motion_centers must be one of {MOTION_CENTERS}, got {motion_centers!r}")
+    device = next(sdf_net.parameters()).device
+    pts = pts.to(device)
+    T = pts.shape[0]
+    if times is None:
+        times = torch.linspace(0.0, 1.0, T)
+    times = torch.as_tensor(times, dtype=torch.float32)
+    if times.ndim != 1 or times.shape[0] < 1:
+        raise ValueError(f"times must have shape (T',) with T' >= 1, got {tuple(times.shape)}")
+    times = times.to(device)
+
+    shape = sdf_net.encode(pts[0][None])[0]  # (Ds,)
+    v, f = latent_mesh(sdf_net, shape, resolution=resolution, method=method, batch_points=batch_points,
+                       precision=precision)
+    if len(f) == 0:
+        raise EmptySurfaceError("the SDF decoded from the frame-0 input points has no zero level set inside the "
+                                "cube: no surface to complete (an undertrained SDF checkpoint?)")
+    v0 = torch.as_tensor(np.asarray(v, np.float32), device=device)[None]  # (1, N, 3)
+    weights = deformation_net.skinning_weights(v0)  # (1, N, K)
+    centers = deformation_net.part_centers(v0, weights)  # (1, K, 3)
+    if motion_centers == "mesh":
+        encode_centers = centers
+    else:
+        p0 = pts[0][None]  # (1, I, 3)
+        encode_centers = deformation_net.part_centers(p0, deformation_net.skinning_weights(p0))
+    motion = deformation_net.encode_motion(pts[None], encode_centers)  # (1, K, Dm)
+    transforms = deformation_net.decode_transforms(motion, times[None], centers=centers)  # (1, T', K, 7)
+    verts = deformation_net.deform(v0, weights, centers, transforms)[0]  # (T', N, 3)
+    return {
+        "sequence": MeshSequence(verts.cpu().numpy(), f),
+        "weights": weights[0].cpu().numpy(),
+        "centers": centers[0].cpu().numpy(),
+        "transforms": transforms[0].cpu().numpy(),
+        "shape": shape.cpu().numpy(),
+        "motion": motion[0].cpu().numpy(),
+    }
+
+
+# ----------------------------------------------------------------------------------------------- evaluation loop
+def _write_json(path: Path, obj) -> None:
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(obj, indent=1))
+
+
+def _write_rows(path: Path, rows) -> None:
+    """All finished rows, one JSON object a line, replacing the file atomically (a crash keeps the last state)."""
+    with atomic_path(path) as tmp:
+        tmp.write_text("".join(json.dumps(r) + "\n" for r in rows))
+
+
+def summarize_rows(rows) -> dict:
+    """Means of the per-item results: ``iou``, ``chamfer_l1``, ``correspondence`` (mean over completed items of
+    each item's frame mean) and ``<key>_per_frame`` (mean over items, per frame index), plus ``num_items``,
+    ``num_completed`` and ``num_empty`` (items whose SDF gave no surface; they enter no mean)."""
+    done = [r for r in rows if "error" not in r]
+    out = {"num_items": len(rows), "num_completed": len(done), "num_empty": len(rows) - len(done)}
+    for key in METRIC_KEYS:
+        out[key] = float(np.mean([r[key] for r in done])) if done else None
+        per = [r[f"{key}_per_frame"] for r in done]
+        if per and len({len(p) for p in per}) == 1:
+            out[f"{key}_per_frame"] = np.mean(np.asarray(per, np.float64), axis=0).tolist()
+    return out
+
+
+def evaluate_completion(sdf_module, deformation_module, dataset, *, resolution: int = 128,
+                        num_surface_points: int = 100_000, max_items: Optional[int] = None, out_dir,
+                        save_previews: int = 2, preview_frames: int = 6, preview_size: int = 160,
+                        motion_centers: str = "mesh", method: str = "hierarchical", batch_points: int = 65536,
+                        precision: str = "fp32", empty_surface: str = "record", seed: int = 0,
+                        method_name: str = "Ours (fourd)") -> dict:
+    """Table 2 evaluation of completion checkpoints on a `FourDDataset` split.
+
+    For each item (in order, the first ``max_items``): complete from its cached ``input_points`` (T, I, 3) at its
+    cached ``times`` (T,); compute `fourd.eval.metrics.completion_metrics` against its full ground-truth mesh
+    sequence (``dataset.get_mesh``) and all its cached occupancy points / labels (T, Q, 3) / (T, Q).
+
+    Written into ``out_dir`` (each atomically):
+
+    * ``items.jsonl``: one line per finished item (name, the three frame means, per-frame lists, vertex / face
+      counts), rewritten after every item, so a crash keeps everything finished before it;
+    * ``metrics.json``: :func:`summarize_rows` of all items, and ``table2.md``: `format_table2` of the means;
+    * ``previews/<name>.png`` for the first ``save_previews`` completed items: rows input points, completed
+      mesh, ground truth, on one camera.
+
+    Args:
+        sdf_module, deformation_module: frozen `SDFModule` / `DeformationModule` (``load_module``).
+        dataset: a `FourDDataset` (``get_mesh``, ``get_arrays``, ``names``).
+        empty_surface: an item whose SDF has no surface is "record"ed (a row with ``error``, left out of the means,
+            counted in ``num_empty``) or "raise"s `EmptySurfaceError`.
+        seed: seed of the surface sampling of Chamfer-L1 (one generator per item, seeded ``[seed, index]``).
+        method_name: the row name in the table.
+        Other options: :func:`complete` and `completion_metrics`.
+
+    Returns:
+        ``{"metrics": summary dict, "items": path, "metrics_file": path, "table": path, "table_markdown": str,
+        "previews": [paths]}``.
+    """
+    if empty_surface not in ("record", "raise"):
+        raise ValueError(f"empty_surface must be 'record' or 'raise', got {empty_surface!r}")
+    if max_items is not None and max_items < 1:
+        raise ValueError(f"max_items must be >= 1 or None, got {max_items}")
+    if len(dataset) == 0:
+        raise ValueError("dataset: the split to evaluate is empty")
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    items_path = out_dir / "items.jsonl"
+    sdf_net, dfm_net = sdf_module.net, deformation_module.net
+    device = next(sdf_net.parameters()).device
+    count = len(dataset) if max_items is None else min(max_items, len(dataset))
+    rows, previews = [], []
+    for i in range(count):
+        name = dataset.names[i]
+        arrays = dataset.get_arrays(i)
+        gt = dataset.get_mesh(i)
+        for key in ("input_points", "occupancy_points", "occupancy", "times"):
+            if key not in arrays:
+                raise ValueError(f"{dataset.path(i)}: cache item has no {key!r} (preprocess with completion inputs)")
+        inputs = torch.as_tensor(arrays["input_points"], dtype=torch.float32, device=device)  # (T, I, 3)
+        try:
+            out = complete(sdf_net, dfm_net, inputs, resolution=resolution, times=torch.as_tensor(arrays["times"]),
+                           motion_centers=motion_centers, method=method, batch_points=batch_points,
+                           precision=precision)
+        except EmptySurfaceError as exc:
+            if empty_surface == "raise":
+                raise EmptySurfaceError(f"item {name!r}: {exc}") from exc
+            log.warning("completion of %s: %s", name, exc)
+            rows.append({"name": name, "error": str(exc)})
+            _write_rows(items_path, rows)
+            continue
+        seq = out["sequence"]
+        m = completion_metrics(seq, gt, arrays["occupancy_points"], np.asarray(arrays["occupancy"]) > 0.5,
+                               num_surface_points=num_surface_points, rng=np.random.default_rng([seed, i]))
+        rows.append({"name": name, **m, "num_vertices": seq.num_vertices, "num_faces": int(len(seq.faces)),
+                     "num_frames": seq.num_frames})
+        _write_rows(items_path, rows)
+        log.info("completion %d/%d %s: IoU %.3f, Chamfer-L1 %.4f, correspondence %.4f", i + 1, count, name,
+                 m["iou"], m["chamfer_l1"], m["correspondence"])
+        if len(previews) < save_previews:
+            from fourd.io.preview import save_comparison
+
+            previews.append(str(save_comparison(
+                out_dir / "previews" / f"{name}.png",
+                [("input points", arrays["input_points"]), ("completed (one mesh, skinned)", seq),
+                 ("ground truth", gt)],
+                num_frames=preview_frames, size=preview_size, share_camera=True)))
+    summary = summarize_rows(rows)
+    summary.update(resolution=resolution, num_surface_points=num_surface_points, motion_centers=motion_centers,
+                   sdf_checkpoint=getattr(sdf_module, "checkpoint_path", None),
+                   deformation_checkpoint=getattr(deformation_module, "checkpoint_path", None))
+    _write_json(out_dir / "metrics.json", summary)
+    table = format_table2({method_name: summary})
+    with atomic_path(out_dir / "table2.md") as tmp:
+        tmp.write_text(table + "\n")
+    return {"metrics": summary, "items": str(items_path), "metrics_file": str(out_dir / "metrics.json"),
+            "table": str(out_dir / "table2.md"), "table_markdown": table, "previews": previews}
