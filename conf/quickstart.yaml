@@ -31,13 +31,14 @@ deformation:
   - model.scheduler.step_size=15
 diffusion:
   - model=diffusion
-  - trainer.max_epochs=400
+  - trainer.max_epochs=300
+  - trainer.val_every_n_epochs=25
   - dataset.batch_size=16
   - model.prior.width=128
   - model.prior.depth=4
   - model.prior.heads=4
   - model.optimizer.lr=5.0e-4
-  - model.sample_every_n_epochs=200
+  - model.sample_every_n_epochs=1      # previews at every validation pass (every 25 epochs)
   - model.sampler.steps=50
 samples:
   num_samples: 6
