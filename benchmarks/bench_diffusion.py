@@ -17,14 +17,9 @@ import torch
 from fourd.diffusion import GaussianDiffusion
 from fourd.nn.condition import PointCloudEncoder
 from fourd.nn.prior import PriorTransformer
+from _timing import timeit  # noqa: E402  (benchmarks/ is the script folder)
 
 
-def timeit(fn, repeats):
-    fn()  # warm-up
-    t0 = time.perf_counter()
-    for _ in range(repeats):
-        fn()
-    return (time.perf_counter() - t0) / repeats
 
 
 def main():

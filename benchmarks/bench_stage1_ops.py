@@ -13,14 +13,9 @@ import torch
 from fourd.nn import DeformationNet, SDFNet, count_parameters
 from fourd.ops.lbs import skin
 from fourd.ops.triplane import sample_planes, scatter_to_planes
+from _timing import timeit  # noqa: E402  (benchmarks/ is the script folder)
 
 
-def timeit(fn, repeats):
-    fn()  # warm-up
-    t0 = time.perf_counter()
-    for _ in range(repeats):
-        fn()
-    return (time.perf_counter() - t0) / repeats
 
 
 def main():

@@ -17,14 +17,9 @@ import trimesh
 
 from fourd.data.formats import MeshSequence
 from fourd.io import export_sequence, read_animated_glb, render_frames, save_gif, save_strip, write_animated_glb
+from _timing import timeit  # noqa: E402  (benchmarks/ is the script folder)
 
 
-def timeit(fn, repeats):
-    fn()  # warm-up
-    t0 = time.perf_counter()
-    for _ in range(repeats):
-        fn()
-    return (time.perf_counter() - t0) / repeats
 
 
 def main():
