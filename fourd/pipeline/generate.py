@@ -27,6 +27,7 @@ import torch
 
 from fourd.data.formats import MeshSequence
 from fourd.systems.deformation import deform_mesh
+from fourd.systems.stage1 import decode_latent
 from fourd.systems.sdf import latent_mesh
 
 __all__ = ["Sample", "generate", "decode_sample", "GENERATION_MODES"]
@@ -83,10 +84,7 @@ def decode_sample(sdf_net, deformation_net, shape: torch.Tensor, motion: torch.T
     opts = dict(resolution=resolution, method=method, batch_points=batch_points, precision=precision)
     times = times.to(shape.device)
     if mode == "ours":
-        v0, faces, seconds = _extract(sdf_net, shape, **opts)
-        verts, weights = deform_mesh(deformation_net, v0, motion, times)  # (T, N, 3), (N, K)
-        return {"sequence": MeshSequence(verts.cpu().numpy(), faces), "weights": weights.cpu().numpy(),
-                "extract_seconds": seconds}
+        return decode_latent(sdf_net, deformation_net, shape, motion, times, **opts)
     frames, seconds, faces0, weights0 = [], 0.0, None, None
     for i in range(len(times)):
         v_t, f_t, s = _extract(sdf_net, shape, **opts)  # a 4D field would be queried at times[i] here

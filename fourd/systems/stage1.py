@@ -4,6 +4,7 @@ to a `MeshSequence` (one frame-0 mesh extraction, then skinning for every t)."""
 from __future__ import annotations
 
 import hashlib
+import time
 from pathlib import Path
 from typing import Dict, Optional
 
@@ -79,15 +80,19 @@ def encode_items(sdf_net, deformation_net, vertices: torch.Tensor, *, motion_poi
 def decode_latent(sdf_net, deformation_net, shape: torch.Tensor, motion: torch.Tensor, times: torch.Tensor, *,
                   resolution: int = 128, method: str = "hierarchical", batch_points: int = 65536,
                   precision: str = "fp32") -> Dict[str, object]:
-    """shape (Ds,), motion (K, Dm), times (T,) in [0, 1] -> ``{"sequence": MeshSequence, "weights": (N, K)}``.
+    """shape (Ds,), motion (K, Dm), times (T,) in [0, 1] ->
+    ``{"sequence": MeshSequence, "weights": (N, K), "extract_seconds": float}``.
 
     One mesh is extracted for frame 0; its vertices get skinning weights and part centres, and the transforms at
     every t skin it. An empty level set gives a ValueError.
     """
+    t0 = time.perf_counter()
     v, f = latent_mesh(sdf_net, shape, resolution=resolution, method=method, batch_points=batch_points,
                        precision=precision)
+    seconds = time.perf_counter() - t0
     if len(f) == 0:
         raise ValueError("the decoded SDF has no zero level set inside the cube: no surface to extract")
     v0 = torch.as_tensor(v, device=shape.device)
     verts, weights = deform_mesh(deformation_net, v0, motion, times.to(shape.device))
-    return {"sequence": MeshSequence(verts.cpu().numpy(), f), "weights": weights.cpu().numpy()}
+    return {"sequence": MeshSequence(verts.cpu().numpy(), f), "weights": weights.cpu().numpy(),
+            "extract_seconds": seconds}
