@@ -13,22 +13,22 @@ common:
 sdf:
   - model=sdf
   - experiment=quickstart     # CPU-sized stage-1 networks (conf/experiment/quickstart.yaml)
-  - trainer.max_epochs=40
-  - model.mesh_every_n_epochs=20
+  - trainer.max_epochs=120
+  - model.mesh_every_n_epochs=30
   - model.mesh_resolution=64
   - model.net.latent_dim=128
   - "model.net.ae_channels=[64,128,128]"
   - model.optimizer.lr=5.0e-4
-  - model.scheduler.step_size=20
+  - model.scheduler.step_size=50
 deformation:
   - model=deformation
   - experiment=quickstart
-  - trainer.max_epochs=25
-  - model.image_every_n_epochs=25
+  - trainer.max_epochs=80
+  - model.image_every_n_epochs=20
   - model.net.num_parts=16
   - model.net.latent_dim=32
   - model.optimizer.lr=5.0e-4
-  - model.scheduler.step_size=15
+  - model.scheduler.step_size=40
 diffusion:
   - model=diffusion
   - trainer.max_epochs=300
