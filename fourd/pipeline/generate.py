@@ -27,8 +27,7 @@ import torch
 
 from fourd.data.formats import MeshSequence
 from fourd.systems.deformation import deform_mesh
-from fourd.systems.stage1 import decode_latent
-from fourd.systems.sdf import latent_mesh
+from fourd.systems.stage1 import decode_latent, extract_surface
 
 __all__ = ["Sample", "generate", "decode_sample", "GENERATION_MODES"]
 
@@ -56,16 +55,6 @@ class Sample:
     error: Optional[str] = None
 
 
-def _extract(sdf_net, shape: torch.Tensor, *, resolution: int, method: str, batch_points: int, precision: str):
-    t0 = time.perf_counter()
-    v, f = latent_mesh(sdf_net, shape, resolution=resolution, method=method, batch_points=batch_points,
-                       precision=precision)
-    seconds = time.perf_counter() - t0
-    if len(f) == 0:
-        raise ValueError("the decoded SDF has no zero level set inside the cube: no surface to extract")
-    return torch.as_tensor(v, device=shape.device), np.asarray(f, dtype=np.int64), seconds
-
-
 @torch.inference_mode()
 def decode_sample(sdf_net, deformation_net, shape: torch.Tensor, motion: torch.Tensor, times: torch.Tensor, *,
                   resolution: int = 128, method: str = "hierarchical", mode: str = "ours",
@@ -87,7 +76,7 @@ def decode_sample(sdf_net, deformation_net, shape: torch.Tensor, motion: torch.T
         return decode_latent(sdf_net, deformation_net, shape, motion, times, **opts)
     frames, seconds, faces0, weights0 = [], 0.0, None, None
     for i in range(len(times)):
-        v_t, f_t, s = _extract(sdf_net, shape, **opts)  # a 4D field would be queried at times[i] here
+        v_t, f_t, s = extract_surface(sdf_net, shape, **opts)  # a 4D field would be queried at times[i] here
         seconds += s
         verts, weights = deform_mesh(deformation_net, v_t, motion, times[i : i + 1])  # (1, N_t, 3)
         if faces0 is None:

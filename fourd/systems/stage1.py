@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Dict, Optional
 
 import hydra
+import numpy as np
 import torch
 
 from fourd.data.formats import MeshSequence
@@ -76,6 +77,19 @@ def encode_items(sdf_net, deformation_net, vertices: torch.Tensor, *, motion_poi
     return shape, motion
 
 
+def extract_surface(sdf_net, shape: torch.Tensor, *, resolution: int = 128, method: str = "hierarchical",
+                    batch_points: int = 65536, precision: str = "fp32"):
+    """The zero level set of the SDF of shape vector (Ds,): (vertices (N, 3) tensor on shape's device,
+    faces (F, 3) int64 numpy, seconds). No surface inside the cube raises ValueError."""
+    t0 = time.perf_counter()
+    v, f = latent_mesh(sdf_net, shape, resolution=resolution, method=method, batch_points=batch_points,
+                       precision=precision)
+    seconds = time.perf_counter() - t0
+    if len(f) == 0:
+        raise ValueError("the decoded SDF has no zero level set inside the cube: no surface to extract")
+    return torch.as_tensor(v, device=shape.device), np.asarray(f, dtype=np.int64), seconds
+
+
 @torch.inference_mode()
 def decode_latent(sdf_net, deformation_net, shape: torch.Tensor, motion: torch.Tensor, times: torch.Tensor, *,
                   resolution: int = 128, method: str = "hierarchical", batch_points: int = 65536,
@@ -86,13 +100,8 @@ def decode_latent(sdf_net, deformation_net, shape: torch.Tensor, motion: torch.T
     One mesh is extracted for frame 0; its vertices get skinning weights and part centres, and the transforms at
     every t skin it. An empty level set gives a ValueError.
     """
-    t0 = time.perf_counter()
-    v, f = latent_mesh(sdf_net, shape, resolution=resolution, method=method, batch_points=batch_points,
-                       precision=precision)
-    seconds = time.perf_counter() - t0
-    if len(f) == 0:
-        raise ValueError("the decoded SDF has no zero level set inside the cube: no surface to extract")
-    v0 = torch.as_tensor(v, device=shape.device)
+    v0, f, seconds = extract_surface(sdf_net, shape, resolution=resolution, method=method,
+                                     batch_points=batch_points, precision=precision)
     verts, weights = deform_mesh(deformation_net, v0, motion, times.to(shape.device))
     return {"sequence": MeshSequence(verts.cpu().numpy(), f), "weights": weights.cpu().numpy(),
             "extract_seconds": seconds}
