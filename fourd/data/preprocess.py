@@ -279,12 +279,6 @@ def _worker(args):
     return process_sequence(*args)
 
 
-def _init_worker():
-    import os
-
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-
-
 def preprocess_dataset(ds, *, progress: bool = True) -> Path:
     """Make sure the cache of dataset config ``ds`` is complete; returns its folder.
 
@@ -325,7 +319,7 @@ def preprocess_dataset(ds, *, progress: bool = True) -> Path:
         bar = tqdm(total=len(jobs), desc=f"preprocess {ds.name}", unit="seq", disable=not progress)
         if ds.preprocess_workers > 1 and len(jobs) > 1:
             ctx = mp.get_context("spawn")
-            with ctx.Pool(min(ds.preprocess_workers, len(jobs)), initializer=_init_worker) as pool:
+            with ctx.Pool(min(ds.preprocess_workers, len(jobs))) as pool:
                 for res in pool.imap_unordered(_worker, jobs):
                     results.append(res)
                     bar.update()
