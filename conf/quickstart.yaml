@@ -1,7 +1,8 @@
 # The quickstart (`python -m fourd.pipeline.quickstart [key=value ...]`): the whole method on the embedded
 # synthetic dataset at CPU sizes, in one run folder outputs/quickstart/<time>/:
 #   preprocess -> stage 1a (SDF) -> stage 1b (deformation) -> stage 2 (latent diffusion)
-#   -> unconditional samples (GLB / OBJ / .anime / npz, PNG strip, GIF) -> a retargeting example.
+#   -> unconditional samples (GLB / OBJ / .anime / npz, PNG strip, GIF)
+#   -> stage 2 conditioned on point clouds -> samples beside their condition points -> a retargeting example.
 # Each stage is an ordinary train.py run, composed from conf/train.yaml with the overrides below.
 output_dir: outputs
 dataset: synthetic
@@ -23,23 +24,37 @@ sdf:
 deformation:
   - model=deformation
   - experiment=quickstart
-  - trainer.max_epochs=80
-  - model.image_every_n_epochs=20
+  - trainer.max_epochs=200            # 4,000 steps
+  - model.image_every_n_epochs=50
   - model.net.num_parts=16
   - model.net.latent_dim=32
+  - model.net.motion_pooling=parts     # follow each part through the vertex correspondences (fourd/nn/deformation.py)
+  - model.net.motion_planes=false      # part statistics alone: 5x cheaper steps, no worse at this budget
+  - model.net.time_frequencies=4
   - model.optimizer.lr=5.0e-4
-  - model.scheduler.step_size=40
+  - model.scheduler.step_size=100
 diffusion:
   - model=diffusion
-  - trainer.max_epochs=300
-  - trainer.val_every_n_epochs=25
+  - trainer.max_epochs=1000           # 10,000 steps, ~4 minutes
+  - trainer.val_every_n_epochs=50
   - dataset.batch_size=16
   - model.prior.width=128
   - model.prior.depth=4
   - model.prior.heads=4
   - model.optimizer.lr=5.0e-4
-  - model.sample_every_n_epochs=1      # previews at every validation pass (every 25 epochs)
+  - model.sample_every_n_epochs=1      # previews at every validation pass
   - model.sampler.steps=50
+conditional:         # stage 2 again, conditioned on frame-0 point clouds, then samples beside their conditions
+  enabled: true
+  overrides:         # added to the diffusion overrides above
+    - task=pointcloud_conditional
+    - run_name=diffusion_conditional
+    - trainer.max_epochs=150         # the point-cloud encoder makes steps ~10x dearer: ~5 minutes
+    - trainer.val_every_n_epochs=25
+  num_conditions: 3  # the first test items' condition points
+  num_frames: 16
+  resolution: 96
+  seed: 0
 samples:
   num_samples: 6
   num_frames: 16
@@ -47,6 +62,7 @@ samples:
   seed: 0
   formats: [glb, obj, anime, npz]
 retarget:
-  motion_item: 0      # index into the test split: its motion goes onto two other shapes
-  shape_items: [1, 2]
+  split: test
+  motion: biped003_walk2                  # this sequence's motion goes onto the shapes below
+  shapes: [biped001_walk2, biped004_idle]  # two other identities (their frame-0 meshes)
   resolution: 96

@@ -21,6 +21,9 @@ model:
     decoder_layers: 9
     decoder_hidden: 512
     skinning: lbs
+    motion_pooling: centers    # the paper: frame-t planes sampled at the rest centres; "parts": see fourd/nn/deformation.py
+    motion_planes: true        # parts pooling only: false = no per-frame tri-plane encoder, part statistics alone
+    time_frequencies: 0        # sin/cos pairs of t for the transformation decoder (0: t alone, the paper)
   input_key: ${task.input_key}
   optimizer:
     _target_: torch.optim.Adam

@@ -4,9 +4,16 @@ Three modules:
 
 * skinning predictor ``g_skin``: tri-plane PointNet on V^0, planes sampled at the vertices, a dense
   per-point classifier, softmax over K parts -> weights W (B, N, K); part centres C (Eq. 2).
-* motion encoder ``g_m``: a tri-plane PointNet per frame, planes sampled at the K centres, a GRU over the
-  T frames; its last hidden state is the motion feature m (B, K, D).
-* transformation decoder ``g_trans``: MLP on concat(m_k, t) -> 7-vector per part and time.
+* motion encoder ``g_m``: a tri-plane PointNet per frame, a GRU over the T frames; its last hidden state is the
+  motion feature m (B, K, D). ``motion_pooling`` says what the GRU reads per part and frame:
+  ``centers`` (the paper): the frame-t planes sampled at the rest-pose centres c_k;
+  ``parts``: the frame-t planes sampled at every tracked point's frame-t position, averaged over the part with
+  the skinning weights, plus the part's weighted centroid and normalised cross-covariance in that frame
+  (`fourd.ops.parts`). The paper's sampling reads the frame-t planes where the part *was* at rest, which after
+  a large motion is empty space unless the encoder's U-Net spreads features far; ``parts`` follows each part
+  through the point correspondences the training data have.
+* transformation decoder ``g_trans``: MLP on concat(m_k, gamma(t)) -> 7-vector per part and time, with
+  gamma(t) = t (the paper) or t with ``time_frequencies`` F pairs sin/cos((i + 1) pi t).
 
 Vertices then move by skinning (Eq. 3): ``V^t_n = sum_k W_{n,k} (R(q_k^t)(V^0_n - c_k) + t_k^t)``.
 The decoder predicts the translation as ``c_k + delta`` and the quaternion as ``(1, 0, 0, 0) + dq``, both
@@ -15,12 +22,15 @@ with near-zero initial residuals, so an untrained network starts at the identity
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import Tensor, nn
 
 from fourd.nn.shape import SDFDecoder
 from fourd.nn.triplane import TriplanePointNetEncoder, make_activation
 from fourd.ops.lbs import skin
+from fourd.ops.parts import part_motion_statistics, weighted_part_mean
 from fourd.ops.triplane import sample_planes
 
 __all__ = ["DeformationNet", "part_centers", "correspondence_loss"]
@@ -76,6 +86,10 @@ class DeformationNet(nn.Module):
         classifier_activation: its activation.
         gru_layers: stacked GRU layers in the motion encoder.
         motion_center_input: also feed the centre coordinates c_k to the GRU (besides the plane features).
+        motion_pooling: "centers" (the paper) or "parts" (see the module docstring).
+        motion_planes: with ``motion_pooling: parts``, False drops the per-frame tri-plane encoder: the GRU then
+            reads only the part statistics (and centres), a far cheaper encoder.
+        time_frequencies: F; the decoder reads t and sin/cos((i + 1) pi t) for i < F (0: t alone, the paper).
         decoder_layers, decoder_hidden: transformation MLP (9 layers of 512), skip at the middle.
         decoder_activation: its activation.
         init_scale: std of the decoder's output layer weights (near-identity start).
@@ -99,6 +113,9 @@ class DeformationNet(nn.Module):
         classifier_activation: str = "relu",
         gru_layers: int = 1,
         motion_center_input: bool = True,
+        motion_pooling: str = "centers",
+        motion_planes: bool = True,
+        time_frequencies: int = 0,
         decoder_layers: int = 9,
         decoder_hidden: int = 512,
         decoder_activation: str = "relu",
@@ -110,6 +127,15 @@ class DeformationNet(nn.Module):
         super().__init__()
         if skinning not in ("lbs", "dqs"):
             raise ValueError(f"skinning must be 'lbs' or 'dqs', got {skinning!r}")
+        if motion_pooling not in ("centers", "parts"):
+            raise ValueError(f"motion_pooling must be 'centers' or 'parts', got {motion_pooling!r}")
+        if time_frequencies < 0:
+            raise ValueError(f"time_frequencies must be >= 0, got {time_frequencies}")
+        if not motion_planes and motion_pooling != "parts":
+            raise ValueError("motion_planes=False needs motion_pooling='parts' (the centres pooling reads the planes)")
+        self.motion_pooling = motion_pooling
+        self.motion_planes = bool(motion_planes)
+        self.time_frequencies = int(time_frequencies)
         self.num_parts = num_parts
         self.latent_dim = latent_dim
         self.skinning = skinning
@@ -139,12 +165,13 @@ class DeformationNet(nn.Module):
         layers.append(nn.Linear(c, num_parts))
         self.classifier = nn.Sequential(*layers)
         # motion encoder g_m
-        self.motion_encoder = TriplanePointNetEncoder(**enc_kwargs)
-        gru_in = plane_channels + (3 if motion_center_input else 0)
+        self.motion_encoder = TriplanePointNetEncoder(**enc_kwargs) if motion_planes else None
+        gru_in = ((plane_channels if motion_planes else 0) + (3 if motion_center_input else 0)
+                  + (12 if motion_pooling == "parts" else 0))
         self.gru = nn.GRU(gru_in, latent_dim, num_layers=gru_layers, batch_first=True)
         # transformation decoder g_trans
         self.transform_decoder = SDFDecoder(
-            latent_dim + 1,
+            latent_dim + 1 + 2 * self.time_frequencies,
             hidden_dim=decoder_hidden,
             num_layers=decoder_layers,
             out_dim=7,
@@ -169,23 +196,52 @@ class DeformationNet(nn.Module):
         return part_centers(v0, weights)
 
     # ----------------------------------------------------------------------------------- motion
-    def encode_motion(self, points: Tensor, centers: Tensor) -> Tensor:
-        """points (B, T, N, 3) float vertex sequence, centers (B, K, 3) -> motion feature m (B, K, D)."""
+    def encode_motion(self, points: Tensor, centers: Tensor, *, weights: Tensor | None = None) -> Tensor:
+        """Motion feature of a point sequence.
+
+        Args:
+            points: (B, T, N, 3) float point tracks (vertices, or completion inputs), frame 0 first.
+            centers: (B, K, 3) float part centres.
+            weights: (B, N, K) float skinning weights of ``points[:, 0]`` (``motion_pooling: parts`` only; None:
+                predicted here from ``points[:, 0]``).
+        Returns:
+            (B, K, D) float m.
+        """
         if points.ndim != 4 or points.shape[-1] != 3:
             raise ValueError(f"points must have shape (B, T, N, 3), got {tuple(points.shape)}")
         b, t, n, _ = points.shape
         if centers.ndim != 3 or centers.shape != (b, self.num_parts, 3):
             raise ValueError(f"centers must have shape ({b}, {self.num_parts}, 3), got {tuple(centers.shape)}")
         k = self.num_parts
-        planes = self.motion_encoder(points.reshape(b * t, n, 3))  # {plane: (B*T, C, R, R)}
-        query = centers[:, None].expand(b, t, k, 3).reshape(b * t, k, 3)
-        feats = sample_planes(planes, query, bounds=self.bounds, padding=self.padding)  # (B*T, K, C)
-        feats = feats.reshape(b, t, k, -1)
+        planes = self.motion_encoder(points.reshape(b * t, n, 3)) if self.motion_planes else None  # (B*T, C, R, R)
+        if self.motion_pooling == "centers":
+            query = centers[:, None].expand(b, t, k, 3).reshape(b * t, k, 3)
+            feats = sample_planes(planes, query, bounds=self.bounds, padding=self.padding)  # (B*T, K, C)
+            feats = feats.reshape(b, t, k, -1)
+        else:
+            if weights is None:
+                weights = self.skinning_weights(points[:, 0])
+            elif weights.shape != (b, n, k):
+                raise ValueError(f"weights must have shape ({b}, {n}, {k}), got {tuple(weights.shape)}")
+            feats = part_motion_statistics(points, weights)  # (B, T, K, 12)
+            if planes is not None:
+                point_feats = sample_planes(planes, points.reshape(b * t, n, 3), bounds=self.bounds,
+                                            padding=self.padding).reshape(b, t, n, -1)  # (B, T, N, C)
+                feats = torch.cat([weighted_part_mean(point_feats, weights), feats], dim=-1)  # (B, T, K, C + 12)
         if self.motion_center_input:
             feats = torch.cat([feats, centers[:, None].expand(b, t, k, 3)], dim=-1)
         seq = feats.permute(0, 2, 1, 3).reshape(b * k, t, -1)  # (B*K, T, C')
         _, hidden = self.gru(seq)  # (layers, B*K, D)
         return hidden[-1].reshape(b, k, self.latent_dim)  # (B, K, D)
+
+    def time_features(self, times: Tensor) -> Tensor:
+        """times (B, T) -> (B, T, 1 + 2F): t, then sin and cos of (i + 1) pi t for i < F."""
+        feats = [times[..., None]]
+        if self.time_frequencies:
+            freqs = math.pi * torch.arange(1, self.time_frequencies + 1, device=times.device, dtype=times.dtype)
+            angles = times[..., None] * freqs  # (B, T, F)
+            feats += [angles.sin(), angles.cos()]
+        return torch.cat(feats, dim=-1)
 
     def decode_transforms(self, motion: Tensor, times: Tensor, *, centers: Tensor) -> Tensor:
         """Part transforms at the given times.
@@ -207,10 +263,11 @@ class DeformationNet(nn.Module):
         if centers.shape != (b, k, 3):
             raise ValueError(f"centers must have shape ({b}, {k}, 3), got {tuple(centers.shape)}")
         t = times.shape[1]
+        gamma = self.time_features(times.to(motion.dtype))  # (B, T, 1 + 2F)
         x = torch.cat(
-            [motion[:, None].expand(b, t, k, d), times[:, :, None, None].expand(b, t, k, 1).to(motion.dtype)],
+            [motion[:, None].expand(b, t, k, d), gamma[:, :, None].expand(b, t, k, gamma.shape[-1])],
             dim=-1,
-        )  # (B, T, K, D+1)
+        )  # (B, T, K, D + 1 + 2F)
         raw = self.transform_decoder(x)  # (B, T, K, 7)
         translation = centers[:, None] + raw[..., :3]
         quat = self.identity_quaternion.to(raw.dtype) + raw[..., 3:]
@@ -240,7 +297,7 @@ class DeformationNet(nn.Module):
         v0 = vertices[:, 0]
         weights = self.skinning_weights(v0)
         centers = part_centers(v0, weights)
-        motion = self.encode_motion(vertices, centers)
+        motion = self.encode_motion(vertices, centers, weights=weights)
         transforms = self.decode_transforms(motion, times if query_times is None else query_times, centers=centers)
         pred = self.deform(v0, weights, centers, transforms)
         return {

@@ -56,6 +56,10 @@ def run(cfg) -> dict:
     sizes = _latent_layout(sdf["best"], deformation["best"])
     diffusion = _train(common + list(cfg.diffusion) + stage1 + sizes, root / "diffusion")
     summary["stages"] = {"sdf": sdf, "deformation": deformation, "diffusion": diffusion}
+    if cfg.conditional.enabled:
+        summary["stages"]["diffusion_conditional"] = _train(
+            common + list(cfg.diffusion) + list(cfg.conditional.overrides) + stage1 + sizes,
+            root / "diffusion_conditional")
 
     module = load_module(diffusion["best"], expected=LatentDiffusionModule)
     s = cfg.samples
@@ -74,24 +78,65 @@ def run(cfg) -> dict:
     summary["samples"] = {"generated": len(samples), "with_surface": len(good),
                           "extract_seconds_mean": float(sum(x.extract_seconds for x in samples) / len(samples))}
 
-    # retargeting: one test sequence's motion on two other test shapes
+    dm = FourDDataModule(OmegaConf.load(CONF_DIR / "dataset" / f"{cfg.dataset}.yaml"), progress=False)
+    if cfg.conditional.enabled:
+        summary["conditional"] = _conditional_samples(cfg.conditional, summary["stages"]["diffusion_conditional"],
+                                                      dm.dataset("test"), root / "conditional")
+
+    # retargeting: one test sequence's motion on two other shapes
     r = cfg.retarget
     sdf_net, def_net = module.stage1_nets()
-    dm = FourDDataModule(OmegaConf.load(CONF_DIR / "dataset" / f"{cfg.dataset}.yaml"), progress=False)
-    test = dm.dataset("test")
-    motion = test.get_mesh(r.motion_item)
-    rows = [(f"motion: {test.names[r.motion_item]}", motion)]
-    for j in r.shape_items:
-        shape = test.get_mesh(j)
+    test = dm.dataset(r.split)
+    motion_name = str(r.motion)
+    motion = test.get_mesh(_item_index(test, motion_name, f"retarget.motion (split {r.split})"))
+    rows = [(f"motion: {motion_name}", motion)]
+    for name in r.shapes:
+        shape = test.get_mesh(_item_index(test, str(name), f"retarget.shapes (split {r.split})"))
         moved = retarget(sdf_net, def_net, shape_source=shape, motion_source=motion, resolution=r.resolution)
-        export_sequence(moved, root / "retarget", f"{test.names[j]}__with__{test.names[r.motion_item]}", formats=["glb", "npz"])
-        rows += [(f"shape: {test.names[j]}", shape.select_frames([0] * motion.num_frames)), ("retargeted", moved)]
+        export_sequence(moved, root / "retarget", f"{name}__with__{motion_name}", formats=["glb", "npz"])
+        rows += [(f"shape: {name}", shape.select_frames([0] * motion.num_frames)), ("retargeted", moved)]
     summary["retarget_preview"] = str(save_comparison(root / "retarget" / "retarget.png", rows, num_frames=6, size=140))
     summary["seconds"] = round(time.perf_counter() - t_start, 1)
     (root / "summary.json").write_text(json.dumps(summary, indent=1, default=str))
-    print(json.dumps({k: summary[k] for k in ("run_dir", "samples", "samples_preview", "retarget_preview", "seconds")
-                      if k in summary}, indent=1))
+    print(json.dumps({k: summary[k] for k in ("run_dir", "samples", "samples_preview", "conditional",
+                                              "retarget_preview", "seconds") if k in summary}, indent=1))
     return summary
+
+
+def _conditional_samples(c, stage: dict, test, out: Path) -> dict:
+    """Samples of the point-cloud-conditional model for the first ``c.num_conditions`` test items, each shown below
+    its condition points and the item's ground truth (``conditional/conditional.png``)."""
+    import numpy as np
+
+    from fourd.io.export import export_sequence
+    from fourd.io.preview import save_comparison
+    from fourd.pipeline.generate import generate
+    from fourd.systems.diffusion import LatentDiffusionModule
+    from fourd.systems.stage1 import load_module
+
+    module = load_module(stage["best"], expected=LatentDiffusionModule)
+    count = min(int(c.num_conditions), len(test))
+    points = np.stack([test.get_arrays(i)["condition_points"].astype(np.float32) for i in range(count)])
+    samples = generate(module, count, num_frames=int(c.num_frames), resolution=int(c.resolution), seed=int(c.seed),
+                       condition_points=points)
+    rows, made = [], 0
+    for i, sample in enumerate(samples):
+        name = test.names[i]
+        rows.append((f"condition: {name} (frame-0 points)", np.repeat(points[i][None], 6, 0)))
+        if sample.sequence is None:
+            log.warning("conditional sample for %s: %s", name, sample.error)
+            continue
+        export_sequence(sample.sequence, out, f"{name}__sample", formats=["glb", "npz"])
+        rows += [("sample", sample.sequence), ("ground truth", test.get_mesh(i))]
+        made += 1
+    preview = save_comparison(out / "conditional.png", rows, num_frames=6, size=140)
+    return {"conditions": count, "with_surface": made, "preview": str(preview)}
+
+
+def _item_index(dataset, name: str, key: str) -> int:
+    if name not in dataset.names:
+        raise ValueError(f"{key}: no item {name!r}; the split has {', '.join(dataset.names)}")
+    return dataset.names.index(name)
 
 
 def _latent_layout(sdf_ckpt, deformation_ckpt) -> list:

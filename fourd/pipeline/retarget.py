@@ -79,7 +79,7 @@ def encode_sequence_motion(deformation_net, seq: MeshSequence, *, motion_points:
     v0 = tracks[:, 0]
     weights = deformation_net.skinning_weights(v0)  # (1, V, K)
     centers = deformation_net.part_centers(v0, weights)  # (1, K, 3)
-    return deformation_net.encode_motion(tracks, centers)[0]  # (K, Dm)
+    return deformation_net.encode_motion(tracks, centers, weights=weights)[0]  # (K, Dm)
 
 
 def _source_mesh(sdf_net, shape_source: Source, *, resolution: int, method: str):

@@ -73,7 +73,10 @@ def encode_items(sdf_net, deformation_net, vertices: torch.Tensor, *, motion_poi
     shape = sdf_net.encode(v0)
     weights = deformation_net.skinning_weights(v0)
     centers = deformation_net.part_centers(v0, weights)
-    motion = deformation_net.encode_motion(vertices if motion_points is None else motion_points, centers)
+    if motion_points is None:
+        motion = deformation_net.encode_motion(vertices, centers, weights=weights)
+    else:
+        motion = deformation_net.encode_motion(motion_points, centers)
     return shape, motion
 
 

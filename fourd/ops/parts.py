@@ -1,0 +1,61 @@
+"""Per-part summaries of a point sequence under soft part assignments (skinning weights).
+
+Used by the deformation representation's motion encoder (``motion_pooling: parts``): with point tracks in
+correspondence over time, a part's motion is visible in two weighted moments per frame,
+
+* the weighted centroid ``p_k^t = sum_n W_nk X_n^t / sum_n W_nk`` (the part's translation), and
+* the weighted cross-covariance ``H_k^t = sum_n W_nk (X_n^t - p_k^t)(X_n^0 - p_k^0)^T / sum_n W_nk``, divided
+  by the trace of the rest covariance ``H_k^0`` so that it does not scale with the part's size. For a part
+  that moves rigidly by R, ``H_k^t = R H_k^0`` (its polar factor is the Kabsch rotation).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from fourd.ops.shapes import check_shape
+
+__all__ = ["weighted_part_mean", "part_motion_statistics"]
+
+
+def weighted_part_mean(values: Tensor, weights: Tensor, *, eps: float = 1e-8) -> Tensor:
+    """Per-part weighted mean of per-point values.
+
+    Args:
+        values: (B, T, N, C) float.
+        weights: (B, N, K) float, non-negative.
+        eps: lower bound on a part's total weight.
+    Returns:
+        (B, T, K, C) float: ``sum_n W_nk values_n / sum_n W_nk``.
+    """
+    sizes: dict = {}
+    check_shape("values", values, ("B", "T", "N", "C"), sizes, floating=True)
+    check_shape("weights", weights, ("B", "N", "K"), sizes, floating=True)
+    mass = weights.sum(dim=1).clamp_min(eps)  # (B, K)
+    return torch.einsum("bnk,btnc->btkc", weights, values) / mass[:, None, :, None]
+
+
+def part_motion_statistics(points: Tensor, weights: Tensor, *, eps: float = 1e-8) -> Tensor:
+    """Centroid and normalised cross-covariance of every part in every frame (see the module docstring).
+
+    Args:
+        points: (B, T, N, 3) float point tracks; frame 0 is the reference.
+        weights: (B, N, K) float soft assignments of the points to K parts.
+        eps: lower bound on a part's total weight and on the rest covariance's trace.
+    Returns:
+        (B, T, K, 12) float: ``[p_k^t (3), vec(H_k^t / tr H_k^0) (9, row-major)]``.
+    """
+    sizes: dict = {}
+    check_shape("points", points, ("B", "T", "N", 3), sizes, floating=True)
+    check_shape("weights", weights, ("B", "N", "K"), sizes, floating=True)
+    mass = weights.sum(dim=1).clamp_min(eps)  # (B, K)
+    centroid = torch.einsum("bnk,btnj->btkj", weights, points) / mass[:, None, :, None]  # (B, T, K, 3)
+    rest = points[:, 0]  # (B, N, 3)
+    # sum_n W (X^t - p^t)(X^0 - p^0)^T = sum_n W X^t (X^0)^T - mass p^t (p^0)^T
+    second = torch.einsum("bnk,btni,bnj->btkij", weights, points, rest) / mass[:, None, :, None, None]
+    cross = second - centroid[..., :, None] * centroid[:, :1, :, None, :]  # (B, T, K, 3, 3)
+    scale = torch.diagonal(cross[:, 0], dim1=-2, dim2=-1).sum(-1).clamp_min(eps)  # (B, K) = tr H^0
+    cross = cross / scale[:, None, :, None, None]
+    b, t, k = centroid.shape[:3]
+    return torch.cat([centroid, cross.reshape(b, t, k, 9)], dim=-1)
