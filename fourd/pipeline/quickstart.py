@@ -31,6 +31,7 @@ def _train(stage_overrides, run_dir: Path) -> dict:
         cfg = compose("train", list(stage_overrides))
     t0 = time.perf_counter()
     result = train(cfg, run_dir)
+    result["use"] = result["best"] or result["last"]  # no validation pass yet: no best checkpoint
     result["seconds"] = round(time.perf_counter() - t0, 1)
     log.info("%s: %s", run_dir.name, {k: result[k] for k in ("last", "best", "seconds")})
     return result
@@ -52,8 +53,8 @@ def run(cfg) -> dict:
     t_start = time.perf_counter()
     sdf = _train(common + list(cfg.sdf), root / "sdf")
     deformation = _train(common + list(cfg.deformation), root / "deformation")
-    stage1 = [f"model.stage1.sdf={sdf['best']}", f"model.stage1.deformation={deformation['best']}"]
-    sizes = _latent_layout(sdf["best"], deformation["best"])
+    stage1 = [f"model.stage1.sdf={sdf['use']}", f"model.stage1.deformation={deformation['use']}"]
+    sizes = _latent_layout(sdf["use"], deformation["use"])
     diffusion = _train(common + list(cfg.diffusion) + stage1 + sizes, root / "diffusion")
     summary["stages"] = {"sdf": sdf, "deformation": deformation, "diffusion": diffusion}
     if cfg.conditional.enabled:
@@ -61,7 +62,7 @@ def run(cfg) -> dict:
             common + list(cfg.diffusion) + list(cfg.conditional.overrides) + stage1 + sizes,
             root / "diffusion_conditional")
 
-    module = load_module(diffusion["best"], expected=LatentDiffusionModule)
+    module = load_module(diffusion["use"], expected=LatentDiffusionModule)
     s = cfg.samples
     samples = generate(module, s.num_samples, num_frames=s.num_frames, resolution=s.resolution, seed=s.seed)
     out = root / "samples"
@@ -114,7 +115,7 @@ def _conditional_samples(c, stage: dict, test, out: Path) -> dict:
     from fourd.systems.diffusion import LatentDiffusionModule
     from fourd.systems.stage1 import load_module
 
-    module = load_module(stage["best"], expected=LatentDiffusionModule)
+    module = load_module(stage["use"], expected=LatentDiffusionModule)
     count = min(int(c.num_conditions), len(test))
     points = np.stack([test.get_arrays(i)["condition_points"].astype(np.float32) for i in range(count)])
     samples = generate(module, count, num_frames=int(c.num_frames), resolution=int(c.resolution), seed=int(c.seed),
