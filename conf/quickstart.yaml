@@ -38,6 +38,7 @@ diffusion:
   - trainer.max_epochs=1000           # 10,000 steps, ~4 minutes
   - trainer.val_every_n_epochs=50
   - dataset.batch_size=16
+  - model.prior.layout=tokenised       # one token per part: better MMD / COV than one latent token (README)
   - model.prior.width=128
   - model.prior.depth=4
   - model.prior.heads=4
@@ -49,6 +50,7 @@ conditional:         # stage 2 again, conditioned on frame-0 point clouds, then 
   overrides:         # added to the diffusion overrides above
     - task=pointcloud_conditional
     - run_name=diffusion_conditional
+    - model.prior.layout=single      # the paper's one latent token: half the cost of the tokenised layout
     - trainer.max_epochs=150         # the point-cloud encoder makes steps ~10x dearer: ~5 minutes
     - trainer.val_every_n_epochs=25
   num_conditions: 3  # the first test items' condition points
