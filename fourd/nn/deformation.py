@@ -52,8 +52,7 @@ def part_centers(vertices: Tensor, weights: Tensor, *, eps: float = 1e-8) -> Ten
         raise ValueError(
             f"weights must have shape (B, N, K) with (B, N) = {tuple(vertices.shape[:2])}, got {tuple(weights.shape)}"
         )
-    total = weights.sum(dim=1)[..., None].clamp_min(eps)  # (B, K, 1)
-    return torch.einsum("bnk,bnj->bkj", weights, vertices) / total
+    return weighted_part_mean(vertices[:, None], weights, eps=eps)[:, 0]
 
 
 def correspondence_loss(pred: Tensor, target: Tensor, *, order: float = 2) -> Tensor:

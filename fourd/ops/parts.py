@@ -49,13 +49,13 @@ def part_motion_statistics(points: Tensor, weights: Tensor, *, eps: float = 1e-8
     sizes: dict = {}
     check_shape("points", points, ("B", "T", "N", 3), sizes, floating=True)
     check_shape("weights", weights, ("B", "N", "K"), sizes, floating=True)
-    mass = weights.sum(dim=1).clamp_min(eps)  # (B, K)
-    centroid = torch.einsum("bnk,btnj->btkj", weights, points) / mass[:, None, :, None]  # (B, T, K, 3)
+    b, t, n, _ = points.shape
+    centroid = weighted_part_mean(points, weights, eps=eps)  # (B, T, K, 3)
     rest = points[:, 0]  # (B, N, 3)
-    # sum_n W (X^t - p^t)(X^0 - p^0)^T = sum_n W X^t (X^0)^T - mass p^t (p^0)^T
-    second = torch.einsum("bnk,btni,bnj->btkij", weights, points, rest) / mass[:, None, :, None, None]
+    # sum_n W (X^t - p^t)(X^0 - p^0)^T / mass = weighted mean of X^t (X^0)^T - p^t (p^0)^T
+    outer = (points[..., :, None] * rest[:, None, :, None, :]).reshape(b, t, n, 9)  # (B, T, N, 9)
+    second = weighted_part_mean(outer, weights, eps=eps).reshape(b, t, -1, 3, 3)  # (B, T, K, 3, 3)
     cross = second - centroid[..., :, None] * centroid[:, :1, :, None, :]  # (B, T, K, 3, 3)
     scale = torch.diagonal(cross[:, 0], dim1=-2, dim2=-1).sum(-1).clamp_min(eps)  # (B, K) = tr H^0
     cross = cross / scale[:, None, :, None, None]
-    b, t, k = centroid.shape[:3]
-    return torch.cat([centroid, cross.reshape(b, t, k, 9)], dim=-1)
+    return torch.cat([centroid, cross.reshape(b, t, -1, 9)], dim=-1)
