@@ -5,6 +5,9 @@ from __future__ import annotations
 from typing import Tuple
 
 import numpy as np
+import torch
+
+from fourd.ops.rotations import quaternion_multiply, quaternion_to_matrix
 
 # ------------------------------------------------------------------------------------------------ quaternions
 def _quat_axis(axis: int, angle: np.ndarray) -> np.ndarray:
@@ -16,31 +19,19 @@ def _quat_axis(axis: int, angle: np.ndarray) -> np.ndarray:
     return q
 
 
+def _tensor(x) -> torch.Tensor:
+    return torch.from_numpy(np.ascontiguousarray(x, dtype=np.float64))
+
+
 def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    aw, ax, ay, az = np.moveaxis(a, -1, 0)
-    bw, bx, by, bz = np.moveaxis(b, -1, 0)
-    return np.stack(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ],
-        axis=-1,
-    )
+    """Hamilton product of (..., 4) float64 arrays (`fourd.ops.rotations.quaternion_multiply`)."""
+    return quaternion_multiply(_tensor(a), _tensor(b)).numpy()
 
 
 def _quat_to_matrix(q: np.ndarray) -> np.ndarray:
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    w, x, y, z = np.moveaxis(q, -1, 0)
-    return np.stack(
-        [
-            1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
-        ],
-        axis=-1,
-    ).reshape(q.shape[:-1] + (3, 3))
+    """(..., 4) quaternions, normalised first, to (..., 3, 3) float64 rotation matrices
+    (`fourd.ops.rotations.quaternion_to_matrix`)."""
+    return quaternion_to_matrix(_tensor(q)).numpy()
 
 
 def _matrix_to_quat(m: np.ndarray) -> np.ndarray:
