@@ -14,6 +14,7 @@ from fourd.nn import (
     count_parameters,
     part_centers,
 )
+from fourd.ops.triplane import PLANES, sample_planes
 
 TINY_ENCODER = dict(
     plane_resolution=8, encoder_hidden=8, encoder_blocks=2, unet_depth=2, unet_base_channels=4
@@ -87,6 +88,21 @@ def test_sdfnet_forward_latent_and_gradients():
     assert not missing, missing
     for name in ("encoder", "autoencoder", "decoder"):
         assert sum(p.grad.abs().sum() for p in getattr(net, name).parameters()) > 0, name
+
+
+def test_sdfnet_concat_planes_reads_each_plane_apart():
+    torch.manual_seed(0)
+    net = SDFNet(plane_combine="concat", **TINY_SDF)
+    assert net.decoder.in_dim == 3 + 3 * TINY_SDF["plane_channels"]
+    v, q = torch.rand(2, 30, 3) - 0.5, torch.rand(2, 7, 3) - 0.5
+    planes = net.decode_planes(net.encode(v))
+    # the decoder reads [query | xy | xz | yz features], each plane sampled on its own
+    c = TINY_SDF["plane_channels"]
+    feats = torch.cat([q, *(sample_planes({k: planes[k]}, q) for k in PLANES)], dim=-1)
+    assert torch.allclose(net.sdf(planes, q), net.decoder(feats).squeeze(-1), atol=1e-6)
+    assert feats.shape[-1] == 3 + 3 * c
+    with pytest.raises(ValueError, match="plane_combine"):
+        SDFNet(plane_combine="mean", **TINY_SDF)
 
 
 def test_sdfnet_relu_and_shape_checks():

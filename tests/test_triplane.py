@@ -105,6 +105,19 @@ def test_sample_subset_of_planes():
     assert torch.allclose(total, parts, atol=1e-6)
 
 
+def test_sample_planes_concat_stacks_each_plane_in_order():
+    g = torch.Generator().manual_seed(4)
+    planes = {k: torch.randn(2, 3, 5, 5, generator=g) for k in ("yz", "xy")}  # the given order is kept
+    q = torch.rand(2, 6, 3, generator=g) - 0.5
+    cat = sample_planes(planes, q, combine="concat")
+    assert cat.shape == (2, 6, 6)
+    assert torch.allclose(cat[..., :3], sample_planes({"yz": planes["yz"]}, q), atol=1e-6)
+    assert torch.allclose(cat[..., 3:], sample_planes({"xy": planes["xy"]}, q), atol=1e-6)
+    assert torch.allclose(cat[..., :3] + cat[..., 3:], sample_planes(planes, q), atol=1e-6)
+    with pytest.raises(ValueError, match="combine"):
+        sample_planes(planes, q, combine="max")
+
+
 @pytest.mark.parametrize("r", [2, 5, 8])
 def test_scatter_then_sample_at_cell_centres_round_trips(r):
     # one point per cell on the xy diagonal at exact cell centres: sampling there returns its feature

@@ -20,6 +20,7 @@ model:
     activation: softplus
     softplus_beta: 100.0
     variational: false
+    plane_combine: sum        # how the SDF MLP reads the planes: sum (ConvONet, the paper) | concat
   input_key: ${task.input_key}
   optimizer:
     _target_: torch.optim.Adam

@@ -150,6 +150,8 @@ class SDFNet(nn.Module):
         ae_activation: activation inside the plane auto-encoder.
         decoder_layers, decoder_hidden: SDF MLP (9 layers of 512), skip connection at the middle.
         activation: SDF MLP activation, "softplus" (with ``softplus_beta``) or "relu".
+        plane_combine: how the SDF MLP reads the three planes at a query: "sum" (ConvONet, the paper) or
+            "concat" (3C features; see ``sample_planes``).
         variational: if true, the bottleneck is a diagonal Gaussian; ``encode`` samples in training and
             returns the mean in eval, and ``forward`` adds a ``kl`` term.
         bounds, padding: coordinate normalisation of the planes.
@@ -173,6 +175,7 @@ class SDFNet(nn.Module):
         activation: str = "softplus",
         softplus_beta: float = 100.0,
         variational: bool = False,
+        plane_combine: str = "sum",
         bounds: tuple[float, float] | list[float] = (-0.5, 0.5),
         padding: float = 0.1,
     ):
@@ -181,6 +184,9 @@ class SDFNet(nn.Module):
         self.variational = variational
         self.bounds = (float(bounds[0]), float(bounds[1]))
         self.padding = float(padding)
+        if plane_combine not in ("sum", "concat"):
+            raise ValueError(f"plane_combine must be 'sum' or 'concat', got {plane_combine!r}")
+        self.plane_combine = plane_combine
         self.encoder = TriplanePointNetEncoder(
             in_dim=3,
             hidden_dim=encoder_hidden,
@@ -203,7 +209,7 @@ class SDFNet(nn.Module):
             variational=variational,
         )
         self.decoder = SDFDecoder(
-            3 + plane_channels,
+            3 + plane_channels * (len(PLANES) if plane_combine == "concat" else 1),
             hidden_dim=decoder_hidden,
             num_layers=decoder_layers,
             activation=activation,
@@ -239,7 +245,8 @@ class SDFNet(nn.Module):
     def sdf(self, planes: dict[str, Tensor], query: Tensor) -> Tensor:
         """planes {plane: (B, C, R, R)}, query (B, P, 3) float -> signed distance (B, P), negative inside."""
         self._check_points("query", query)
-        feats = sample_planes(planes, query, bounds=self.bounds, padding=self.padding)  # (B, P, C)
+        feats = sample_planes(planes, query, bounds=self.bounds, padding=self.padding,
+                              combine=self.plane_combine)  # (B, P, C or 3C)
         return self.decoder(torch.cat([query, feats], dim=-1)).squeeze(-1)
 
     def sdf_from_latent(self, latent: Tensor, query: Tensor) -> Tensor:

@@ -133,30 +133,35 @@ def scatter_to_planes(
 
 
 def sample_planes(
-    planes: dict[str, Tensor], query: Tensor, *, bounds=(-0.5, 0.5), padding: float = 0.1
+    planes: dict[str, Tensor], query: Tensor, *, bounds=(-0.5, 0.5), padding: float = 0.1, combine: str = "sum"
 ) -> Tensor:
-    """Bilinearly sample every plane at the query points and sum over planes (ConvONet decoder input).
+    """Bilinearly sample every plane at the query points and combine the planes' features.
 
     Border padding: queries outside the padded cube read the nearest edge cell.
 
     Args:
         planes: {plane: (B, C, R, R) float}, any non-empty subset of "xy", "xz", "yz".
         query: (B, P, 3) float.
+        combine: "sum" over planes (ConvONet decoder input), or "concat" in the order the planes are given,
+            which keeps apart what each plane says (a point whose three projections all land on the shape's
+            silhouettes is not inside just because the sum is large).
     Returns:
-        (B, P, C) float.
+        (B, P, C) float for "sum", (B, P, len(planes) * C) for "concat".
     """
+    if combine not in ("sum", "concat"):
+        raise ValueError(f"combine must be 'sum' or 'concat', got {combine!r}")
     sizes: dict = {}
     _check_planes(planes, sizes)
     _check("query", query, ("B", "P", 3), sizes)
     u = normalize_coordinates(query, bounds, padding)
-    total = None
+    feats = []
     for key, plane in planes.items():
         a, b = _AXES[key]
         grid = (2.0 * torch.stack([u[..., a], u[..., b]], dim=-1) - 1.0)[:, :, None, :]  # (B, P, 1, 2)
         grid = grid.to(plane.dtype)
-        feat = F.grid_sample(plane, grid, mode="bilinear", padding_mode="border", align_corners=False)
-        total = feat if total is None else total + feat  # (B, C, P, 1)
-    return total.squeeze(-1).transpose(1, 2)  # (B, P, C)
+        feats.append(F.grid_sample(plane, grid, mode="bilinear", padding_mode="border", align_corners=False))
+    out = torch.cat(feats, dim=1) if combine == "concat" else torch.stack(feats).sum(0)  # (B, C', P, 1)
+    return out.squeeze(-1).transpose(1, 2)  # (B, P, C')
 
 
 def local_pool(
