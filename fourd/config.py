@@ -128,6 +128,8 @@ class TrainerConfig:
     max_epochs: int = 100
     max_steps: int = -1
     val_every_n_epochs: int = 1
+    #: write checkpoints/last.ckpt (the state to resume from) every this many epochs, and at the end
+    last_every_n_epochs: int = 1
     log_every_n_steps: int = 10
     gradient_clip_val: Optional[float] = None
     accumulate_grad_batches: int = 1

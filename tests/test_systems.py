@@ -81,6 +81,23 @@ def test_resume_continues_steps_and_optimizer(compose, tmp_path, anime_dir):
     assert resumed["epoch"] == 2 and "fourd_config" in resumed
 
 
+def test_last_checkpoint_follows_training_not_the_best_epoch(compose, tmp_path, anime_dir):
+    # lr 0: the validation metric never improves after epoch 0, so the best checkpoint stays at epoch 0,
+    # and last.ckpt must still hold the final epoch (Lightning's save_last alone would leave it at epoch 0)
+    base = tiny_train_overrides(anime_dir, tmp_path / "cache", tmp_path / "out") + ["model=sdf"] + TINY_SDF
+    result = train(compose("train", base + ["trainer.max_epochs=3", "model.optimizer.lr=0.0"]), tmp_path / "run")
+    best = torch.load(result["best"], weights_only=True)
+    last = torch.load(result["last"], weights_only=True)
+    assert best["epoch"] == 0
+    assert last["global_step"] == result["global_step"] > best["global_step"]
+    assert result["last"] == str(tmp_path / "run" / "checkpoints" / "last.ckpt")
+    # every 2 epochs during training, and the final state at the end
+    every2 = train(compose("train", base + ["trainer.max_epochs=3", "trainer.last_every_n_epochs=2"]), tmp_path / "r2")
+    assert torch.load(every2["last"], weights_only=True)["global_step"] == every2["global_step"]
+    with pytest.raises(ValueError, match="last_every_n_epochs"):
+        train(compose("train", base + ["trainer.last_every_n_epochs=0"]), tmp_path / "r3")
+
+
 def test_resume_from_run_folder_and_bad_path(compose, tmp_path, anime_dir):
     base = tiny_train_overrides(anime_dir, tmp_path / "cache", tmp_path / "out") + ["model=deformation"] + TINY_DEFORMATION
     first = train(compose("train", base), tmp_path / "r1")

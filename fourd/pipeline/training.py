@@ -62,8 +62,15 @@ def build_trainer(cfg: DictConfig, run_dir: Path, monitor: str) -> L.Trainer:
     from lightning.pytorch.loggers import TensorBoardLogger
 
     hw, tr = cfg.hardware, cfg.trainer
-    checkpoint = ModelCheckpoint(dirpath=run_dir / "checkpoints", filename="best-{epoch:04d}", monitor=monitor,
-                                 mode="min", save_last=True, save_top_k=1, auto_insert_metric_name=False)
+    if tr.last_every_n_epochs < 1:
+        raise ValueError(f"trainer.last_every_n_epochs must be >= 1, got {tr.last_every_n_epochs}")
+    best = ModelCheckpoint(dirpath=run_dir / "checkpoints", filename="best-{epoch:04d}", monitor=monitor,
+                           mode="min", save_top_k=1, auto_insert_metric_name=False)
+    # last.ckpt has a callback of its own: Lightning's save_last only rewrites it when a new best is saved, so a
+    # run whose validation metric stopped improving would resume from its best epoch and lose the epochs after it
+    last = ModelCheckpoint(dirpath=run_dir / "checkpoints", filename="last", monitor=None, save_top_k=1,
+                           every_n_epochs=tr.last_every_n_epochs, save_on_train_epoch_end=True,
+                           enable_version_counter=False)
     return L.Trainer(
         accelerator=hw.accelerator, devices=hw.devices, strategy=hw.strategy, precision=hw.precision,
         num_nodes=hw.num_nodes, max_epochs=tr.max_epochs, max_steps=tr.max_steps,
@@ -72,7 +79,7 @@ def build_trainer(cfg: DictConfig, run_dir: Path, monitor: str) -> L.Trainer:
         fast_dev_run=tr.fast_dev_run, limit_train_batches=tr.limit_train_batches,
         limit_val_batches=tr.limit_val_batches, deterministic=tr.deterministic, default_root_dir=str(run_dir),
         logger=TensorBoardLogger(save_dir=str(run_dir), name="tensorboard", version=""),
-        callbacks=[checkpoint],
+        callbacks=[best, last],
         enable_progress_bar=tr.progress_bar,
     )
 
@@ -110,7 +117,12 @@ def train(cfg: DictConfig, run_dir: Optional[Path] = None) -> dict:
         last = run_dir / "checkpoints" / "last.ckpt"
         log.error("stopped: non-finite loss; last good checkpoint: %s", last if last.exists() else "none yet")
         raise
-    cb = trainer.checkpoint_callback
+    best, _ = trainer.checkpoint_callbacks
+    last = run_dir / "checkpoints" / "last.ckpt"
+    n = cfg.trainer.last_every_n_epochs
+    saved_at_end = trainer.current_epoch == trainer.max_epochs and trainer.max_epochs % n == 0
+    if trainer.global_step > 0 and not cfg.trainer.fast_dev_run and not saved_at_end:
+        trainer.save_checkpoint(last)  # stopped mid-epoch (max_steps) or after an epoch that was not a multiple of n
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if torch.is_tensor(v) and v.numel() == 1}
-    return {"run_dir": str(run_dir), "last": cb.last_model_path or None, "best": cb.best_model_path or None,
+    return {"run_dir": str(run_dir), "last": str(last) if last.exists() else None, "best": best.best_model_path or None,
             "metrics": metrics, "global_step": trainer.global_step}
