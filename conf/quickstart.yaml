@@ -17,8 +17,8 @@ sdf:
   - trainer.max_epochs=120            # 2,400 steps: a 200-epoch run's best validation epoch was 103
   - model.mesh_every_n_epochs=40
   - model.mesh_resolution=64
-  - model.net.latent_dim=256           # the paper's width: train IoU 0.39 against 0.34 for 128 at 1,200 steps
-  - model.net.plane_combine=concat     # 0.42 with 256 (sum: 0.39), 1.15x the step cost
+  - model.net.latent_dim=256           # the paper's width
+  - model.net.plane_combine=concat     # 1.15x the step cost of sum; see README for what was measured
   - "model.net.ae_channels=[64,128,128]"
   - model.optimizer.lr=5.0e-4
   - model.scheduler.step_size=80
