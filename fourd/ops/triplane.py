@@ -160,7 +160,7 @@ def sample_planes(
         grid = (2.0 * torch.stack([u[..., a], u[..., b]], dim=-1) - 1.0)[:, :, None, :]  # (B, P, 1, 2)
         grid = grid.to(plane.dtype)
         feats.append(F.grid_sample(plane, grid, mode="bilinear", padding_mode="border", align_corners=False))
-    out = torch.cat(feats, dim=1) if combine == "concat" else torch.stack(feats).sum(0)  # (B, C', P, 1)
+    out = torch.cat(feats, dim=1) if combine == "concat" else sum(feats[1:], feats[0])  # (B, C', P, 1)
     return out.squeeze(-1).transpose(1, 2)  # (B, P, C')
 
 

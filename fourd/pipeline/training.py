@@ -111,14 +111,13 @@ def train(cfg: DictConfig, run_dir: Optional[Path] = None) -> dict:
                        FourDDataModule(cfg.dataset, seed=cfg.seed, progress=False))
     datamodule = build_datamodule(cfg, module)
     trainer = build_trainer(cfg, run_dir, module.monitor)
+    last = run_dir / "checkpoints" / "last.ckpt"
     try:
         trainer.fit(module, datamodule=datamodule, ckpt_path=ckpt, weights_only=True)
     except NonFiniteLossError:
-        last = run_dir / "checkpoints" / "last.ckpt"
         log.error("stopped: non-finite loss; last good checkpoint: %s", last if last.exists() else "none yet")
         raise
     best, _ = trainer.checkpoint_callbacks
-    last = run_dir / "checkpoints" / "last.ckpt"
     n = cfg.trainer.last_every_n_epochs
     saved_at_end = trainer.current_epoch == trainer.max_epochs and trainer.max_epochs % n == 0
     if trainer.global_step > 0 and not cfg.trainer.fast_dev_run and not saved_at_end:
