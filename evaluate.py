@@ -5,17 +5,23 @@ each writes its results into the run folder outputs/<run_name>/<time>/.
 """
 
 import logging
+import sys
 
 import hydra
 from omegaconf import DictConfig
 
 import fourd.config  # noqa: F401  (registers the config schemas)
+from fourd.checkpoints import CheckpointError
 from fourd.pipeline.commands import run_command
 
 
 @hydra.main(config_path="conf", config_name="evaluate", version_base="1.3")
 def main(cfg: DictConfig) -> None:
-    result = run_command(cfg)
+    try:
+        result = run_command(cfg)
+    except (CheckpointError, FileNotFoundError) as exc:
+        logging.getLogger("evaluate").error("%s", exc)  # one line that names the file; no traceback
+        sys.exit(1)
     logging.getLogger("evaluate").info("done: %s", result)
 
 

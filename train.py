@@ -11,6 +11,7 @@ import hydra
 from omegaconf import DictConfig
 
 import fourd.config  # noqa: F401  (registers the config schemas)
+from fourd.checkpoints import CheckpointError
 from fourd.pipeline.training import train
 from fourd.systems.base import NonFiniteLossError
 
@@ -19,8 +20,8 @@ from fourd.systems.base import NonFiniteLossError
 def main(cfg: DictConfig) -> None:
     try:
         result = train(cfg)
-    except NonFiniteLossError as exc:
-        logging.getLogger("train").error("%s", exc)
+    except (NonFiniteLossError, CheckpointError, FileNotFoundError) as exc:
+        logging.getLogger("train").error("%s", exc)  # one line that names the file; no traceback
         sys.exit(1)
     logging.getLogger("train").info("done: %s", result)
 

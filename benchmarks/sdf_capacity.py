@@ -34,7 +34,6 @@ sys.path.insert(0, str(ROOT))
 import fourd.config  # noqa: E402,F401  (registers the config schemas)
 from fourd.data.datamodule import FourDDataModule  # noqa: E402
 from fourd.data.formats import MeshSequence  # noqa: E402
-from fourd.systems.sdf import latent_mesh  # noqa: E402
 
 
 def quickstart_sdf_config(overrides):
@@ -95,7 +94,7 @@ def main() -> None:
             gt = a["occupancy"][0] > 0.5
             ious.append(float((inside & gt).sum() / max((inside | gt).sum(), 1)))
             if args.picture is not None and i < 4:
-                v, f = latent_mesh(net, latent[0], resolution=64)
+                v, f = net.extract_mesh(latent[0], resolution=64)
                 rows.append((v, f, i))
     if args.picture is not None:
         import imageio.v3 as iio

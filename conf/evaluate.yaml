@@ -5,8 +5,7 @@ defaults:
   - evaluate_schema
   - _self_
   - dataset: synthetic
-  - task: unconditional
-  - hardware: cpu
+  - hardware: cpu            # commands run on hardware.accelerator: cpu | gpu | auto
   - command: encode
   - experiment: null
 

@@ -3,7 +3,6 @@
 defaults:
   - preprocess_schema
   - dataset: synthetic
-  - task: unconditional
   - _self_
 
 hydra:

@@ -5,7 +5,7 @@ defaults:
   - dataset: synthetic
   - task: unconditional
   - hardware: cpu
-  - model: sdf            # after dataset: a model's paper batch size overrides the dataset's default
+  - model: sdf            # each model file states its paper batch size (dataset.batch_size)
   - experiment: null
   - debug: null
 

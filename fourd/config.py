@@ -91,6 +91,7 @@ class DatasetConfig:
     preprocess_workers: int = 1
     #: only the first N sequences (sorted by name); null = all
     max_sequences: Optional[int] = None
+    #: items per batch: stated by each model config (its paper batch size), not by the dataset files
     batch_size: int = 4
     num_workers: int = 0
     #: SDF samples drawn per item per step (random in training, fixed in val/test)
@@ -146,7 +147,6 @@ class PreprocessRunConfig:
     """Root of ``python -m fourd.data.preprocess``."""
 
     dataset: DatasetConfig = field(default_factory=DatasetConfig)
-    task: TaskConfig = field(default_factory=lambda: TaskConfig(name="unconditional"))
     #: write a PNG strip of this many sequences into the run folder (0: none)
     preview_sequences: int = 5
     preview_frames: int = 6
@@ -177,16 +177,11 @@ class EvaluateConfig:
 
     command: Any = MISSING
     dataset: DatasetConfig = field(default_factory=DatasetConfig)
-    task: TaskConfig = field(default_factory=TaskConfig)
     hardware: HardwareConfig = field(default_factory=HardwareConfig)
     seed: int = 0
     run_name: str = "evaluate"
     output_dir: str = "outputs"
     experiment: Optional[str] = None
-
-
-def _latent_dim(shape_dim, num_parts, motion_dim) -> int:
-    return int(shape_dim) + int(num_parts) * int(motion_dim)
 
 
 def _condition_dim(condition, dim):
@@ -197,7 +192,6 @@ def _condition_dim(condition, dim):
 def register_configs() -> None:
     from omegaconf import OmegaConf
 
-    OmegaConf.register_new_resolver("fourd.latent_dim", _latent_dim, replace=True)
     OmegaConf.register_new_resolver("fourd.condition_dim", _condition_dim, replace=True)
     cs = ConfigStore.instance()
     cs.store(name="preprocess_schema", node=PreprocessRunConfig)

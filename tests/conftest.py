@@ -103,7 +103,7 @@ TINY_SDF = TINY_NET + ["model.net.latent_dim=16", "model.net.ae_channels=[16]", 
                        "model.mesh_every_n_epochs=1", "model.chamfer_points=500"]
 TINY_DEFORMATION = TINY_NET + ["model.net.num_parts=4", "model.net.latent_dim=8", "model.net.classifier_hidden=[16]",
                                "model.image_every_n_epochs=1"]
-TINY_DIFFUSION = ["model.shape_dim=16", "model.num_parts=4", "model.motion_dim=8", "model.prior.width=32",
+TINY_DIFFUSION = ["model.prior.width=32",
                   "model.prior.depth=2", "model.prior.heads=2", "model.condition_encoder.out_dim=16",
                   "model.condition_encoder.num_tokens=4", "model.condition_encoder.hidden=16",
                   "model.sampler.steps=4", "model.sample_every_n_epochs=1", "model.preview_resolution=16"]

@@ -12,11 +12,10 @@ import torch
 from conftest import CONF_DIR, TINY_DEFORMATION, TINY_SDF, tiny_train_overrides
 from fourd.eval.metrics import completion_metrics
 from fourd.ops.lbs import linear_blend_skinning
-from fourd.pipeline import complete as complete_mod
 from fourd.pipeline.complete import EmptySurfaceError, complete, evaluate_completion, summarize_rows
+from fourd.pipeline.stage1 import Stage1
 from fourd.systems.deformation import DeformationModule
-from fourd.systems.sdf import SDFModule, latent_mesh
-from fourd.systems.stage1 import load_module
+from fourd.systems.sdf import SDFModule
 
 RES = 24
 # enough steps at a higher learning rate that the tiny SDF has a zero level set (one epoch often has none)
@@ -41,11 +40,12 @@ def completion_stage1(tmp_path_factory, dfaust_dir):
         sdf_path = train(sdf_cfg, root / "sdf")["last"]
         dfm_path = train(hydra_compose("train", base + ["model=deformation"] + TINY_DEFORMATION + DEFORMATION_TRAIN),
                          root / "deformation")["last"]
-    sdf = load_module(sdf_path, expected=SDFModule)
-    dfm = load_module(dfm_path, expected=DeformationModule)
+    sdf = SDFModule.load_from_checkpoint(sdf_path)
+    dfm = DeformationModule.load_from_checkpoint(dfm_path)
     assert sdf.input_key == "input_points" and dfm.input_key == "input_points"
+    stage1 = Stage1.from_checkpoints(sdf_path, dfm_path)
     dm = FourDDataModule(sdf_cfg.dataset, progress=False)
-    return {"sdf_path": sdf_path, "dfm_path": dfm_path, "sdf": sdf, "dfm": dfm, "dm": dm,
+    return {"sdf_path": sdf_path, "dfm_path": dfm_path, "stage1": stage1, "dm": dm,
             "data": [o for o in base if o.startswith(("dataset", "task"))]}
 
 
@@ -55,7 +55,7 @@ def _surface_or_skip_reason(stage1, split="train"):
     for i in range(len(ds)):
         pts = torch.as_tensor(ds.get_arrays(i)["input_points"])
         try:
-            complete(stage1["sdf"].net, stage1["dfm"].net, pts, resolution=RES)
+            complete(stage1["stage1"], pts, resolution=RES)
             return i
         except EmptySurfaceError as exc:
             assert "no zero level set" in str(exc)
@@ -70,15 +70,15 @@ def test_complete_one_mesh_skinned_over_time(completion_stage1):
     arrays = ds.get_arrays(i)
     pts = torch.as_tensor(arrays["input_points"])  # (T, I, 3)
     T = pts.shape[0]
-    out = complete(s["sdf"].net, s["dfm"].net, pts, resolution=RES)
+    out = complete(s["stage1"], pts, resolution=RES)
     seq = out["sequence"]
     assert seq.vertices.shape[0] == T and seq.vertices.dtype == np.float32
     assert seq.faces.ndim == 2 and seq.faces.shape[1] == 3 and len(seq.faces) > 0  # one face list for all frames
     # the faces are those of ONE extraction of the SDF encoded from the frame-0 input points
-    shape = s["sdf"].net.encode(pts[0][None])[0]
-    v_ref, f_ref = latent_mesh(s["sdf"].net, shape, resolution=RES)
+    shape = s["stage1"].sdf.encode(pts[0][None])[0]
+    v_ref, f_ref = s["stage1"].sdf.extract_mesh(shape, resolution=RES)
     np.testing.assert_array_equal(seq.faces, f_ref)
-    K = s["dfm"].net.num_parts
+    K = s["stage1"].deformation.num_parts
     assert out["weights"].shape == (seq.num_vertices, K)
     np.testing.assert_allclose(out["weights"].sum(1), 1.0, atol=1e-5)
     # the frames are the LBS (Eq. 3) of the extracted frame-0 mesh with the returned weights, centres, transforms
@@ -87,37 +87,37 @@ def test_complete_one_mesh_skinned_over_time(completion_stage1):
                                 torch.as_tensor(out["transforms"])[None])[0]
     np.testing.assert_allclose(seq.vertices, lbs.numpy(), atol=1e-5)
     # the motion is encoded as in training (DeformationModule.forward_batch): centres of the frame-0 mesh
-    net = s["dfm"].net
+    net = s["stage1"].deformation
     centers = net.part_centers(v0, net.skinning_weights(v0))
     np.testing.assert_allclose(out["motion"], net.encode_motion(pts[None], centers)[0].numpy(), atol=1e-5)
     # frames at chosen times are the matching frames of the full sequence (per-time decoding)
     times = torch.linspace(0, 1, T)
-    sub = complete(s["sdf"].net, s["dfm"].net, pts, resolution=RES, times=times[[0, T - 1]])
+    sub = complete(s["stage1"], pts, resolution=RES, times=times[[0, T - 1]])
     np.testing.assert_allclose(sub["sequence"].vertices, seq.vertices[[0, T - 1]], atol=1e-5)
     # the motion comes from the tracks: reversing them in time changes the completed motion
-    rev = complete(s["sdf"].net, s["dfm"].net, pts.flip(0), resolution=RES)
+    rev = complete(s["stage1"], pts.flip(0), resolution=RES)
     assert not np.allclose(rev["motion"], out["motion"])
     # centres from the input points instead: the same mesh, a different motion feature
-    alt = complete(s["sdf"].net, s["dfm"].net, pts, resolution=RES, motion_centers="input")
+    alt = complete(s["stage1"], pts, resolution=RES, motion_centers="input")
     np.testing.assert_array_equal(alt["sequence"].faces, seq.faces)
 
 
 def test_complete_rejects_bad_input(completion_stage1):
     s = completion_stage1
     with pytest.raises(ValueError, match="input_points"):
-        complete(s["sdf"].net, s["dfm"].net, torch.zeros(300, 3), resolution=RES)
+        complete(s["stage1"], torch.zeros(300, 3), resolution=RES)
     with pytest.raises(ValueError, match="input_points"):
-        complete(s["sdf"].net, s["dfm"].net, np.zeros((17, 300, 3), np.float32), resolution=RES)
+        complete(s["stage1"], np.zeros((17, 300, 3), np.float32), resolution=RES)
     with pytest.raises(ValueError, match="motion_centers"):
-        complete(s["sdf"].net, s["dfm"].net, torch.zeros(17, 30, 3), resolution=RES, motion_centers="gt")
+        complete(s["stage1"], torch.zeros(17, 30, 3), resolution=RES, motion_centers="gt")
     with pytest.raises(ValueError, match="times"):
-        complete(s["sdf"].net, s["dfm"].net, torch.zeros(17, 30, 3), resolution=RES, times=torch.zeros(2, 3))
+        complete(s["stage1"], torch.zeros(17, 30, 3), resolution=RES, times=torch.zeros(2, 3))
 
 
 def test_evaluate_writes_items_metrics_table_previews(completion_stage1, tmp_path):
     s = completion_stage1
     ds = s["dm"].dataset("train")
-    result = evaluate_completion(s["sdf"], s["dfm"], ds, resolution=RES, num_surface_points=400, max_items=3,
+    result = evaluate_completion(s["stage1"], ds, resolution=RES, num_surface_points=400, max_items=3,
                                  out_dir=tmp_path, save_previews=1, seed=3)
     rows = [json.loads(line) for line in (tmp_path / "items.jsonl").read_text().splitlines()]
     assert [r["name"] for r in rows] == ds.names[:3]
@@ -135,7 +135,7 @@ def test_evaluate_writes_items_metrics_table_previews(completion_stage1, tmp_pat
     # a row equals the metrics recomputed by hand from complete() on that item (same sampling seed)
     i = ds.names.index(done[0]["name"])
     arrays = ds.get_arrays(i)
-    seq = complete(s["sdf"].net, s["dfm"].net, torch.as_tensor(arrays["input_points"]), resolution=RES,
+    seq = complete(s["stage1"], torch.as_tensor(arrays["input_points"]), resolution=RES,
                    times=torch.as_tensor(arrays["times"]))["sequence"]
     ref = completion_metrics(seq, ds.get_mesh(i), arrays["occupancy_points"], arrays["occupancy"] > 0.5,
                              num_surface_points=400, rng=np.random.default_rng([3, i]))
@@ -161,7 +161,7 @@ def test_finished_items_survive_a_crash(completion_stage1, tmp_path, monkeypatch
 
     monkeypatch.setattr(ds, "get_mesh", get_mesh)
     with pytest.raises(RuntimeError, match="simulated"):
-        evaluate_completion(s["sdf"], s["dfm"], ds, resolution=RES, num_surface_points=200, max_items=4,
+        evaluate_completion(s["stage1"], ds, resolution=RES, num_surface_points=200, max_items=4,
                             out_dir=tmp_path, save_previews=0)
     rows = [json.loads(line) for line in (tmp_path / "items.jsonl").read_text().splitlines()]
     assert [r["name"] for r in rows] == ds.names[:2]
@@ -171,12 +171,12 @@ def test_finished_items_survive_a_crash(completion_stage1, tmp_path, monkeypatch
 def test_empty_surface_recorded_or_raised(completion_stage1, tmp_path, monkeypatch):
     s = completion_stage1
     ds = s["dm"].dataset("train")
-    monkeypatch.setattr(complete_mod, "latent_mesh",
+    monkeypatch.setattr(s["stage1"].sdf, "extract_mesh",
                         lambda *a, **k: (np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int64)))
     with pytest.raises(EmptySurfaceError, match=ds.names[0]):
-        evaluate_completion(s["sdf"], s["dfm"], ds, resolution=RES, max_items=2, out_dir=tmp_path / "a",
+        evaluate_completion(s["stage1"], ds, resolution=RES, max_items=2, out_dir=tmp_path / "a",
                             save_previews=0, empty_surface="raise")
-    result = evaluate_completion(s["sdf"], s["dfm"], ds, resolution=RES, max_items=2, out_dir=tmp_path / "b",
+    result = evaluate_completion(s["stage1"], ds, resolution=RES, max_items=2, out_dir=tmp_path / "b",
                                  save_previews=0)
     m = result["metrics"]
     assert m["num_items"] == 2 and m["num_empty"] == 2 and m["iou"] is None
@@ -204,8 +204,8 @@ def test_completion_command(completion_stage1, compose, tmp_path):
     cfg = compose("evaluate", ["command=completion", f"command.sdf={s['sdf_path']}",
                                f"command.deformation={s['dfm_path']}", "command.split=train",
                                f"command.resolution={RES}", "command.num_surface_points=300", "command.max_items=2",
-                               "command.previews=1", f"output_dir={tmp_path}"] + s["data"])
-    assert cfg.task.input_key == "input_points"
+                               "command.previews=1", f"output_dir={tmp_path}"]
+                  + [o for o in s["data"] if not o.startswith("task")])  # the checkpoints know their task
     result = run_command(cfg, tmp_path / "run")
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())

@@ -31,7 +31,7 @@ def overrides_for(dataset, tmp, anime_dir, dfaust_dir, synthetic_dir):
 def test_batches_for_every_dataset_and_task(compose, tmp_path_factory, anime_dir, dfaust_dir, synthetic_dir, dataset):
     tmp = tmp_path_factory.mktemp("cache")
     for task in TASKS:
-        cfg = compose("preprocess", overrides_for(dataset, tmp, anime_dir, dfaust_dir, synthetic_dir) + [f"task={task}"])
+        cfg = compose("train", overrides_for(dataset, tmp, anime_dir, dfaust_dir, synthetic_dir) + [f"task={task}"])
         dm = FourDDataModule(cfg.dataset, progress=False)
         dm.prepare_data()
         dm.setup("fit")
@@ -80,6 +80,9 @@ def test_train_draws_change_val_draws_fixed(compose, tmp_path, anime_dir, dfaust
 def test_typo_in_dataset_key_is_an_error(compose):
     from hydra.errors import ConfigCompositionException
 
-    for typo in ("dataset.batchsize=3", "dataset.preprocess.num_frame=3", "task.conditon=none"):
+    for root, typo in (("preprocess", "dataset.batchsize=3"), ("preprocess", "dataset.preprocess.num_frame=3"),
+                       ("train", "task.conditon=none")):
         with pytest.raises(ConfigCompositionException, match=typo.split("=")[0]):
-            compose("preprocess", [typo])
+            compose(root, [typo])
+    with pytest.raises(ConfigCompositionException, match="task"):  # preprocessing is the same for every task
+        compose("preprocess", ["task=completion"])

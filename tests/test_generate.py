@@ -13,12 +13,15 @@ from torch import nn
 
 from fourd.data.formats import MeshSequence, read_anime
 from fourd.nn.deformation import DeformationNet
+from fourd.nn.shape import SDFNet
 from fourd.ops.extract import extract_mesh
 from fourd.pipeline.commands import run_command
 from fourd.pipeline.generate import generate
 from fourd.pipeline.retarget import denormalise, normalise_mesh, retarget
+from fourd.pipeline.stage1 import Stage1
+from fourd.systems.deformation import DeformationModule
 from fourd.systems.diffusion import LatentDiffusionModule
-from fourd.systems.stage1 import load_module
+from fourd.systems.sdf import SDFModule
 
 RES = 20  # marching-cubes samples per axis in these tests
 
@@ -40,6 +43,8 @@ class SphereSDF(nn.Module):
     def sdf(self, planes, query):  # (B, P, 3) -> (B, P)
         return query.norm(dim=-1) - planes["r"][:, None]
 
+    extract_mesh = SDFNet.extract_mesh  # the real extraction, through decode_planes and sdf above
+
 
 def tiny_deformation_net(seed: int = 0, init_scale: float = 0.05) -> DeformationNet:
     torch.manual_seed(seed)
@@ -51,8 +56,8 @@ def tiny_deformation_net(seed: int = 0, init_scale: float = 0.05) -> Deformation
 @pytest.fixture(scope="module")
 def handcrafted(tiny_checkpoints):
     """The tiny trained prior, decoding through a sphere SDF and a deformation net with visible motion."""
-    module = load_module(tiny_checkpoints["diffusion"], expected=LatentDiffusionModule)
-    module._stage1_cache = (SphereSDF(module.shape_dim), tiny_deformation_net())
+    module = LatentDiffusionModule.load_from_checkpoint(tiny_checkpoints["diffusion"])
+    module.stage1 = Stage1(SphereSDF(module.shape_dim), tiny_deformation_net())
     return module
 
 
@@ -95,7 +100,7 @@ def test_generate_any_number_of_frames_one_face_list(handcrafted, num_frames):
 def test_generate_matches_extraction_then_naive_skinning(handcrafted):
     T = 4
     (s,) = generate(handcrafted, 1, num_frames=T, resolution=RES, seed=3)
-    sdf, dfm = handcrafted.stage1_nets()
+    sdf, dfm = handcrafted.stage1.sdf, handcrafted.stage1.deformation
     shape, motion = handcrafted.split_latent(torch.as_tensor(s.latent)[None])
     r = float(sdf.radius(shape))
     v, f = extract_mesh(lambda p: p.norm(dim=-1) - r, RES)  # the one frame-0 extraction, by hand
@@ -130,7 +135,7 @@ def test_same_seed_same_result(handcrafted):
 
 
 def test_generate_from_trained_checkpoint_surface_or_clear_error(tiny_checkpoints):
-    module = load_module(tiny_checkpoints["diffusion"], expected=LatentDiffusionModule)
+    module = LatentDiffusionModule.load_from_checkpoint(tiny_checkpoints["diffusion"])
     for s in generate(module, 2, num_frames=3, resolution=16):
         assert s.latent.shape == (module.latent_dim,)
         if s.sequence is None:
@@ -140,8 +145,8 @@ def test_generate_from_trained_checkpoint_surface_or_clear_error(tiny_checkpoint
 
 
 def test_conditional_generation_checks_condition(tiny_checkpoints):
-    module = load_module(tiny_checkpoints["diffusion_conditional"], expected=LatentDiffusionModule)
-    module._stage1_cache = (SphereSDF(module.shape_dim), tiny_deformation_net())
+    module = LatentDiffusionModule.load_from_checkpoint(tiny_checkpoints["diffusion_conditional"])
+    module.stage1 = Stage1(SphereSDF(module.shape_dim), tiny_deformation_net())
     with pytest.raises(ValueError, match="condition_points"):
         generate(module, 2)
     with pytest.raises(ValueError, match="condition_points"):
@@ -149,7 +154,7 @@ def test_conditional_generation_checks_condition(tiny_checkpoints):
     pts = torch.rand(2, 64, 3) - 0.5
     samples = generate(module, 2, num_frames=3, resolution=RES, condition_points=pts)
     assert all(s.sequence is not None and s.sequence.num_frames == 3 for s in samples)
-    uncond = load_module(tiny_checkpoints["diffusion"], expected=LatentDiffusionModule)
+    uncond = LatentDiffusionModule.load_from_checkpoint(tiny_checkpoints["diffusion"])
     with pytest.raises(ValueError, match="unconditional"):
         generate(uncond, 2, condition_points=pts)
 
@@ -175,26 +180,26 @@ def test_retarget_user_obj_keeps_vertices_faces_and_frame(tmp_path):
     path, v, f = user_mesh(tmp_path)
     net = tiny_deformation_net(init_scale=0.0)  # decoder output 0: identity transforms for any motion latent
     motion = torch.randn(4, 8)
-    out = retarget(None, net, shape_source=path, motion_source=motion, num_frames=5)
+    out = retarget(Stage1(None, net), shape_source=path, motion_source=motion, num_frames=5)
     assert out.vertices.shape == (5, len(v), 3)
     np.testing.assert_array_equal(out.faces, f)
     np.testing.assert_allclose(out.vertices, np.broadcast_to(v, out.vertices.shape), atol=1e-4)
     # a pure translation of 0.1 in the network's cube is 0.1 / scale in the user's coordinates
     net.transform_decoder.out.bias.data[:3] = torch.tensor([0.1, 0.0, 0.0])
-    out = retarget(None, net, shape_source=path, motion_source=motion, num_frames=3)
+    out = retarget(Stage1(None, net), shape_source=path, motion_source=motion, num_frames=3)
     scale = 0.9 / 7.0
     np.testing.assert_allclose(out.vertices - v, np.broadcast_to([0.1 / scale, 0, 0], out.vertices.shape), atol=1e-3)
 
 
 def test_retarget_one_motion_onto_two_shapes(tmp_path, tiny_checkpoints):
-    dfm = load_module(tiny_checkpoints["deformation"]).net
+    dfm = Stage1.from_checkpoints(None, tiny_checkpoints["deformation"])
     ring = trimesh.creation.annulus(r_min=0.1, r_max=0.3, height=0.2)
     motion_seq = MeshSequence(np.stack([ring.vertices + [0.05 * t, 0, 0] for t in range(6)]).astype(np.float32),
                               ring.faces)
     path, v, f = user_mesh(tmp_path)
     sphere = trimesh.creation.icosphere(subdivisions=2, radius=0.3)
     shape_seq = MeshSequence(np.asarray(sphere.vertices, np.float32)[None], sphere.faces)
-    outs = [retarget(None, dfm, shape_source=src, motion_source=motion_seq, motion_points=64)
+    outs = [retarget(dfm, shape_source=src, motion_source=motion_seq, motion_points=64)
             for src in (path, shape_seq)]
     assert len(outs) == 2
     assert outs[0].vertices.shape == (6, len(v), 3) and np.array_equal(outs[0].faces, f)
@@ -204,22 +209,22 @@ def test_retarget_one_motion_onto_two_shapes(tmp_path, tiny_checkpoints):
     from fourd.pipeline.retarget import encode_sequence_motion
 
     m = encode_sequence_motion(dfm, motion_seq, motion_points=64)
-    again = retarget(None, dfm, shape_source=shape_seq, motion_source=m, num_frames=6)
+    again = retarget(dfm, shape_source=shape_seq, motion_source=m, num_frames=6)
     np.testing.assert_allclose(again.vertices, outs[1].vertices, atol=1e-6)
 
 
 def test_retarget_shape_latent_and_bad_inputs():
-    sdf, net = SphereSDF(16), tiny_deformation_net()
-    out = retarget(sdf, net, shape_source=torch.zeros(16), motion_source=torch.randn(4, 8), num_frames=2,
+    stage1 = Stage1(SphereSDF(16), tiny_deformation_net())
+    out = retarget(stage1, shape_source=torch.zeros(16), motion_source=torch.randn(4, 8), num_frames=2,
                    resolution=RES)
     r = 0.2 + 0.15 * 0.5
     assert abs(np.linalg.norm(out.vertices[0], axis=1).mean() - r) < 0.05
     with pytest.raises(ValueError, match="motion_source"):
-        retarget(sdf, net, shape_source=torch.zeros(16), motion_source=torch.randn(3, 8))
+        retarget(stage1, shape_source=torch.zeros(16), motion_source=torch.randn(3, 8))
     with pytest.raises(ValueError, match="shape_source"):
-        retarget(sdf, net, shape_source=42, motion_source=torch.randn(4, 8))
+        retarget(stage1, shape_source=42, motion_source=torch.randn(4, 8))
     with pytest.raises(ValueError, match="shape_source"):
-        retarget(sdf, net, shape_source=torch.zeros(5), motion_source=torch.randn(4, 8))
+        retarget(stage1, shape_source=torch.zeros(5), motion_source=torch.randn(4, 8))
 
 
 # ------------------------------------------------------------------------------------------ commands
@@ -235,7 +240,7 @@ def surface_checkpoints(tiny_checkpoints, tmp_path_factory):
     (2 / M) * sum_i |n_i . p| - 0.3 over M directions (a rounded polyhedron, about |p| = 0.3) for any latent, so
     every sample has a surface. The diffusion checkpoints are the trained ones, pointed at this SDF."""
     root = tmp_path_factory.mktemp("surface")
-    sdf_module = load_module(tiny_checkpoints["sdf"])
+    sdf_module = SDFModule.load_from_checkpoint(tiny_checkpoints["sdf"])
     dec = sdf_module.net.decoder
     hidden = dec.layers[0].out_features
     dirs = torch.as_tensor(_fibonacci(hidden // 2), dtype=torch.float32)
@@ -254,9 +259,10 @@ def surface_checkpoints(tiny_checkpoints, tmp_path_factory):
     ckpt["state_dict"] = sdf_module.state_dict()
     out["sdf"] = root / "sdf_surface.ckpt"
     torch.save(ckpt, out["sdf"])
-    for key in ("diffusion", "diffusion_conditional"):
+    for key in ("diffusion", "diffusion_conditional"):  # the stage-2 checkpoints embed their stage 1: swap its SDF
         ckpt = torch.load(tiny_checkpoints[key], weights_only=True)
-        ckpt["fourd_config"]["model"]["stage1"]["sdf"] = str(out["sdf"])
+        for name, value in sdf_module.net.state_dict().items():
+            ckpt["state_dict"][f"stage1.sdf.{name}"] = value
         out[key] = root / f"{key}.ckpt"
         torch.save(ckpt, out[key])
     return out

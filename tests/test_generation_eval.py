@@ -21,7 +21,7 @@ OPTS = dict(num_points=64, resolution=16, progress=False, device="cpu")
 class ReplayModule(LatentDiffusionModule):
     """A LatentDiffusionModule whose 'latent' i decodes to the sequence ``sequences[i % len]`` itself.
 
-    ``fail``: indices that decode no surface (ValueError, as ``decode_latent`` raises); ``crash_at``: an index at which
+    ``fail``: indices that decode no surface (ValueError, as ``Stage1.decode`` raises); ``crash_at``: an index at which
     decode raises RuntimeError (a simulated crash). ``decoded`` records the decoded indices.
     """
 
@@ -37,9 +37,6 @@ class ReplayModule(LatentDiffusionModule):
     def sample(self, num, *, condition_points=None, seed=0, sampler=None):
         return torch.arange(num, dtype=torch.float32)[:, None]  # z (num, 1): the index (one batch)
 
-    def stage1_nets(self):
-        return None
-
     def decode(self, z, num_frames=16, *, resolution=128, **kwargs):
         i = int(z[0])
         if i == self.crash_at:
@@ -49,7 +46,7 @@ class ReplayModule(LatentDiffusionModule):
             raise ValueError("the decoded SDF has no zero level set inside the cube: no surface to extract")
         seq = self.sequences[i % len(self.sequences)]
         assert seq.num_frames == num_frames
-        return {"sequence": seq if self.transform is None else self.transform(seq)}
+        return seq if self.transform is None else self.transform(seq)
 
 
 @pytest.fixture(scope="module")

@@ -12,9 +12,15 @@ import trimesh
 
 from conftest import TINY_DEFORMATION, TINY_DIFFUSION, TINY_SDF, tiny_train_overrides
 from fourd.pipeline.training import train
+from fourd.checkpoints import CheckpointError
+from fourd.nn.deformation import DeformationNet
+from fourd.nn.shape import SDFNet
+from fourd.pipeline.stage1 import Stage1
 from fourd.systems.base import NonFiniteLossError
 
 MODELS = {"sdf": TINY_SDF, "deformation": TINY_DEFORMATION}
+TINY_NETS = dict(plane_channels=4, plane_resolution=8, encoder_hidden=8, encoder_blocks=1, encoder_unet=False,
+                 decoder_layers=2, decoder_hidden=8)
 
 
 @pytest.mark.parametrize("model", ["sdf", "deformation", "diffusion"])
@@ -22,13 +28,17 @@ MODELS = {"sdf": TINY_SDF, "deformation": TINY_DEFORMATION}
 @pytest.mark.parametrize("task", ["unconditional", "pointcloud_conditional", "completion"])
 def test_every_combination_instantiates(compose, model, dataset, task):
     over = [f"model={model}", f"dataset={dataset}", f"task={task}"]
+    kwargs = {}
     if model == "diffusion":
         over += ["model.stage1.sdf=a", "model.stage1.deformation=b"]
+        kwargs["stage1"] = Stage1(SDFNet(latent_dim=16, ae_channels=[8], **TINY_NETS),
+                                  DeformationNet(num_parts=4, latent_dim=8, **TINY_NETS))
         if task == "completion":  # diffusion generates; completion is a stage-1 task
             with pytest.raises(Exception, match="condition"):
-                hydra.utils.instantiate(compose("train", over).model)
+                hydra.utils.instantiate(compose("train", over).model, **kwargs)
             return
-    module = hydra.utils.instantiate(compose("train", over + ["experiment=quickstart"] if model != "diffusion" else over).model)
+    module = hydra.utils.instantiate(compose("train", over + ["experiment=quickstart"] if model != "diffusion" else over).model,
+                                     **kwargs)
     assert sum(p.numel() for p in module.parameters()) > 0
     if model != "diffusion":
         assert module.input_key == ("input_points" if task == "completion" else "vertices")
@@ -43,7 +53,7 @@ def test_paper_sizes_are_the_defaults(compose):
     assert count_parameters(sdf.net) > 10_000_000 and count_parameters(dfm.net) > 5_000_000
     cfg = compose("train", ["model=diffusion", "model.stage1.sdf=a", "model.stage1.deformation=b"])
     assert cfg.model.optimizer.lr == 1e-5 and cfg.dataset.batch_size == 16 and cfg.trainer.max_epochs == 4000
-    assert cfg.model.prior.latent_dim == 256 + 40 * 64
+    assert "shape_dim" not in cfg.model and "latent_dim" not in cfg.model.prior  # read from the stage-1 networks
     cfg = compose("train", ["model=sdf"])
     assert cfg.model.optimizer.lr == 1e-4 and cfg.model.scheduler.step_size == 125 and cfg.trainer.max_epochs == 2000
 
@@ -142,44 +152,41 @@ def test_validation_writes_tensorboard_images(tiny_checkpoints):
 def test_checkpoints_load_strictly(tiny_checkpoints, tmp_path):
     from fourd.systems.deformation import DeformationModule
     from fourd.systems.sdf import SDFModule
-    from fourd.systems.stage1 import load_module
 
-    assert isinstance(load_module(tiny_checkpoints["sdf"], expected=SDFModule), SDFModule)
-    with pytest.raises(ValueError, match="expected a SDFModule"):
-        load_module(tiny_checkpoints["deformation"], expected=SDFModule)
+    module = SDFModule.load_from_checkpoint(tiny_checkpoints["sdf"])
+    assert isinstance(module, SDFModule) and not module.training
+    assert module.hparams["_target_"] == "fourd.systems.sdf.SDFModule"  # the model config, saved as hyperparameters
+    assert torch.load(tiny_checkpoints["sdf"], weights_only=True)["hyper_parameters"]["net"]["latent_dim"] == 16
+    with pytest.raises(CheckpointError, match="expected a SDFModule"):
+        SDFModule.load_from_checkpoint(tiny_checkpoints["deformation"])
     ckpt = torch.load(tiny_checkpoints["sdf"], weights_only=True)
     ckpt["state_dict"].pop(next(iter(ckpt["state_dict"])))
     torch.save(ckpt, tmp_path / "broken.ckpt")
-    with pytest.raises(ValueError, match="do not match"):
-        load_module(tmp_path / "broken.ckpt")
+    with pytest.raises(CheckpointError, match="do not match"):
+        SDFModule.load_from_checkpoint(tmp_path / "broken.ckpt")
     (tmp_path / "junk.ckpt").write_bytes(b"junk")
-    with pytest.raises(ValueError, match="not a readable checkpoint"):
-        load_module(tmp_path / "junk.ckpt")
+    with pytest.raises(CheckpointError, match="not a readable checkpoint"):
+        SDFModule.load_from_checkpoint(tmp_path / "junk.ckpt")
     with pytest.raises(FileNotFoundError):
-        load_module(tmp_path / "missing")
+        SDFModule.load_from_checkpoint(tmp_path / "missing")
 
 
 def test_latents_detect_stale_checkpoints(tiny_checkpoints, tmp_path):
-    import shutil
-
-    from fourd.pipeline.latents import read_latents
+    from fourd.data.latents import latents_match, read_latents, write_latents
 
     root = tiny_checkpoints["root"] / "diffusion"
     latents = read_latents(root / "latents.npz")
     assert latents["train/shape"].shape[1] == 16 and latents["train/motion"].shape[1:] == (4, 8)
     assert latents["mean"].shape == (16 + 4 * 8,)
-    # a copy of the latents pointing at a checkpoint that then changes is stale
-    sdf_copy = tmp_path / "sdf.ckpt"
-    shutil.copy(tiny_checkpoints["sdf"], sdf_copy)
-    from fourd.pipeline.latents import write_latents
-
+    stage1 = Stage1.from_checkpoints(tiny_checkpoints["sdf"], tiny_checkpoints["deformation"])
+    assert latents["meta"]["stage1"] == stage1.fingerprint() and latents_match(root / "latents.npz", stage1.fingerprint())
     enc = {"train": {k.split("/")[1]: v for k, v in latents.items() if k.startswith("train/")}}
-    write_latents(tmp_path / "z.npz", enc, sdf_checkpoint=sdf_copy, deformation_checkpoint=tiny_checkpoints["deformation"])
-    read_latents(tmp_path / "z.npz")
-    with open(sdf_copy, "ab") as fh:
-        fh.write(b"changed")
-    with pytest.raises(ValueError, match="stale latents"):
-        read_latents(tmp_path / "z.npz")
+    write_latents(tmp_path / "z.npz", enc, stage1={"sdf": "0" * 64, "deformation": stage1.fingerprint()["deformation"]})
+    assert not latents_match(tmp_path / "z.npz", stage1.fingerprint())  # encoded by another SDF checkpoint: stale
+    (tmp_path / "bad.npz").write_bytes(b"PK\x03\x04 truncated")
+    assert not latents_match(tmp_path / "bad.npz", stage1.fingerprint())
+    with pytest.raises(ValueError, match="bad.npz"):
+        read_latents(tmp_path / "bad.npz")
 
 
 def test_encode_command(compose, tiny_checkpoints, anime_dir, tmp_path):
@@ -207,8 +214,6 @@ def test_sdf_overfits_one_shape(compose):
     from fourd.data import preprocess as pp
     from fourd.data.formats import MeshSequence
     from fourd.eval.metrics import iou_from_mesh
-    from fourd.systems.sdf import latent_mesh
-
     torch.manual_seed(0)
     mesh = trimesh.creation.box(extents=[0.6, 0.3, 0.4]).subdivide().subdivide()
     seq = MeshSequence(np.asarray(mesh.vertices)[None].repeat(2, 0), mesh.faces)
@@ -230,7 +235,7 @@ def test_sdf_overfits_one_shape(compose):
         opt.step()
         sched.step()
     module.eval()
-    verts, faces = latent_mesh(module.net, module.net.encode(v[:, 0])[0], resolution=40)
+    verts, faces = module.net.extract_mesh(module.net.encode(v[:, 0])[0], resolution=40)
     iou = iou_from_mesh(verts, faces, item["occupancy_points"][0], item["occupancy"][0])
     assert iou > 0.9, iou
 

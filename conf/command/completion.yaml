@@ -18,5 +18,4 @@ max_items: null       # null: the whole split
 empty_surface: record # an item whose SDF has no surface: record (row with an error, out of the means) | raise
 previews: 2           # PNG previews (input points / completed / ground truth) of the first items
 preview_frames: 6
-device: cpu
 method_name: Ours (fourd)

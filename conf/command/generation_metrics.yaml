@@ -22,7 +22,6 @@ sampler:                  # overrides of the model's sampler settings; null keep
   eta: null
   guidance_scale: null
 save_meshes: false        # also store every decoded sequence's vertices/faces in its npz (large)
-device: null              # null: cuda when available, else cpu
 seed: 0
 out: null                 # null: the run folder; a folder from an earlier run resumes it
 progress: true

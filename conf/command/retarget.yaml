@@ -18,7 +18,6 @@ normalize: null           # map the shape into the training cube and back: null 
 box_size: 0.9             # that cube's fitted box side (preprocess.box_size)
 dataset_source: config    # item names from: config (evaluate's dataset=...) | checkpoint (the deformation run's dataset)
 seed: 0
-device: cpu               # cpu | cuda | auto
 formats: [glb, obj, anime, npz]
 subdir: retarget          # exports go to <run folder>/<subdir>/
 fps: 10

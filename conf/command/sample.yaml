@@ -22,7 +22,6 @@ num_conditions: 4         # test_split: the first this many test items
 condition_points: 2048    # points of a condition file (surface samples of a mesh, subsample of a cloud)
 box_size: 0.9             # condition files are normalised like the training data: largest side -> box_size
 dataset_source: config    # test_split items from: config (evaluate's dataset=...) | checkpoint (its training dataset)
-device: cpu               # cpu | cuda | auto
 formats: [glb, obj, anime, npz]
 subdir: samples           # exports go to <run folder>/<subdir>/
 fps: 10

@@ -23,7 +23,6 @@ split:
   test: 0.15
   group_by: sequence
 preprocess_workers: 8
-batch_size: 4
 num_workers: 4
 sdf_points_per_item: 16384
 occupancy_points_per_item: 4096

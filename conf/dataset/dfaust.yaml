@@ -22,7 +22,6 @@ preprocess:
 split:
   group_by: identity
 preprocess_workers: 8
-batch_size: 4
 num_workers: 4
 sdf_points_per_item: 16384
 occupancy_points_per_item: 4096

@@ -23,6 +23,5 @@ preprocess:
 split:
   group_by: sequence
 preprocess_workers: 2
-batch_size: 4
 sdf_points_per_item: 2048
 occupancy_points_per_item: 2048

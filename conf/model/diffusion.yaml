@@ -1,26 +1,23 @@
 # @package _global_
 # Stage 2: latent diffusion over z = [s | m] (paper Sec. 3.2): x0 prediction (Eq. 5), cosine schedule,
 # DALLE-2-prior-style causal transformer; Adam, batch 16, lr 1e-5, 4,000 epochs.
-# Point model.stage1.sdf / model.stage1.deformation at the stage-1 run folders (or .ckpt files).
+# Point model.stage1.sdf / model.stage1.deformation at the stage-1 .ckpt files (or run folders: their one best
+# checkpoint, or last.ckpt with prefer=last). The stage-1 weights are embedded in every stage-2 checkpoint, and the
+# latent layout (shape_dim, num_parts, motion_dim) is read from the stage-1 networks, never stated here.
 # task=pointcloud_conditional adds the point-cloud encoder and cross-attention (classifier-free guidance).
 model:
   _target_: fourd.systems.diffusion.LatentDiffusionModule
   stage1:
     sdf: ???
     deformation: ???
+    prefer: best              # in a run folder: its one best-*.ckpt | last
   latents_file: null          # null: <run folder>/latents.npz
-  shape_dim: 256              # must match the stage-1 networks (checked against the latents)
-  num_parts: 40
-  motion_dim: 64
   condition: ${task.condition}
   condition_dropout: 0.1
   prior:
     _target_: fourd.nn.prior.PriorTransformer
-    latent_dim: ${fourd.latent_dim:${model.shape_dim},${model.num_parts},${model.motion_dim}}
+    _partial_: true           # completed with the latent layout of the stage-1 networks
     layout: single            # single: the paper's one latent token; tokenised: shape token(s) + one per part
-    shape_dim: ${model.shape_dim}
-    num_parts: ${model.num_parts}
-    motion_dim: ${model.motion_dim}
     shape_tokens: 1
     width: 512
     depth: 12

@@ -37,6 +37,7 @@ import torch
 from torch.utils.data import DataLoader, Dataset
 
 from fourd.data.formats import MeshSequence
+from fourd.data.latents import latent_splits, read_latents
 from fourd.data.preprocess import as_dataset_config, cache_root, load_item, load_or_make_split, preprocess_dataset
 
 SPLITS = ("train", "val", "test")
@@ -124,23 +125,6 @@ class LatentDataset(Dataset):
         return MeshSequence(item["mesh_vertices"], item["faces"])
 
 
-def read_latent_splits(path) -> Dict[str, object]:
-    """``{split: (names, z (N, D))}`` plus ``"mean"``/``"std"`` (D,) from a latents file (no pickles)."""
-    from fourd.data.formats import FormatError
-
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            files = set(data.files)
-            out = {"mean": data["mean"], "std": data["std"]}
-            for split in SPLITS:
-                if f"{split}/names" in files:
-                    shape, motion = data[f"{split}/shape"], data[f"{split}/motion"]
-                    out[split] = (list(data[f"{split}/names"]), np.concatenate([shape, motion.reshape(len(motion), -1)], 1))
-    except (OSError, ValueError, KeyError) as exc:
-        raise FormatError(path, f"not a readable latents file ({exc})") from exc
-    return out
-
-
 class FourDDataModule(L.LightningDataModule):
     """Builds the split datasets of one dataset config; preprocesses (and generates synthetic data) when missing.
 
@@ -186,10 +170,11 @@ class FourDDataModule(L.LightningDataModule):
             )
 
     def _setup_latents(self, root: Path) -> None:
-        data = read_latent_splits(self.latents)
+        data = read_latents(self.latents)
         self.latent_stats = {"mean": data["mean"], "std": data["std"]}
+        splits = latent_splits(data)
         for part in SPLITS:
-            names, z = data.get(part, ([], np.zeros((0, len(data["mean"])), np.float32)))
+            names, z = splits.get(part, ([], np.zeros((0, len(data["mean"])), np.float32)))
             self.datasets[part] = LatentDataset(root / "items", names, z)
 
     def dataset(self, split: str) -> Dataset:

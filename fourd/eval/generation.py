@@ -250,8 +250,6 @@ def evaluate_generation(
                                    progress=progress)
     with torch.inference_mode():
         z = _latents(module, out_dir, S, batch_size=sample_batch_size, seed=seed, condition=condition, sampler=sampler)
-        if hasattr(module, "stage1_nets"):
-            module.stage1_nets()  # load the frozen stage-1 networks before the first timed decode
         it = range(S)
         if progress:
             from tqdm.auto import tqdm
@@ -265,7 +263,7 @@ def evaluate_generation(
             _sync(device)
             t0 = time.perf_counter()
             try:
-                seq = module.decode(zi, T, resolution=resolution, method=method)["sequence"]
+                seq = module.decode(zi, T, resolution=resolution, method=method)
                 _sync(device)
                 elapsed = time.perf_counter() - t0
             except ValueError as exc:

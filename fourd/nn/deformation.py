@@ -23,6 +23,7 @@ with near-zero initial residuals, so an untrained network starts at the identity
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import torch
 from torch import Tensor, nn
@@ -33,7 +34,14 @@ from fourd.ops.lbs import skin
 from fourd.ops.parts import part_motion_statistics, weighted_part_mean
 from fourd.ops.triplane import sample_planes
 
-__all__ = ["DeformationNet", "part_centers", "correspondence_loss"]
+__all__ = ["DeformationNet", "Rig", "part_centers", "correspondence_loss"]
+
+
+class Rig(NamedTuple):
+    """The skinning rig of rest vertices: weights (B, N, K) (softmax over K) and part centres (B, K, 3)."""
+
+    weights: Tensor
+    centers: Tensor
 
 
 def part_centers(vertices: Tensor, weights: Tensor, *, eps: float = 1e-8) -> Tensor:
@@ -278,13 +286,16 @@ class DeformationNet(nn.Module):
         """Skin v0 (B, N, 3) with weights (B, N, K), centers (B, K, 3), transforms (B, T, K, 7) -> (B, T, N, 3)."""
         return skin(v0, weights, centers, transforms, method=self.skinning)
 
-    def forward(self, vertices: Tensor, times: Tensor, *, query_times: Tensor | None = None) -> dict[str, Tensor]:
+    def forward(self, vertices: Tensor, times: Tensor, *, query_times: Tensor | None = None,
+                motion_points: Tensor | None = None) -> dict[str, Tensor]:
         """Encode a vertex sequence and reconstruct it.
 
         Args:
             vertices: (B, T, N, 3) float; frame 0 is the rest pose V^0.
             times: (B, T) float in [0, 1], the time of each input frame.
             query_times: optional (B, T') float; decode at these times instead of ``times``.
+            motion_points: optional (B, T, I, 3) float tracks the motion is encoded from instead of ``vertices``
+                (completion inputs); the rig still comes from ``vertices[:, 0]``.
         Returns:
             dict with weights (B, N, K), centers (B, K, 3), motion (B, K, D), transforms (B, T', K, 7),
             vertices (B, T', N, 3) predicted.
@@ -294,15 +305,41 @@ class DeformationNet(nn.Module):
         if times.shape != vertices.shape[:2]:
             raise ValueError(f"times must have shape {tuple(vertices.shape[:2])} (B, T), got {tuple(times.shape)}")
         v0 = vertices[:, 0]
-        weights = self.skinning_weights(v0)
-        centers = part_centers(v0, weights)
-        motion = self.encode_motion(vertices, centers, weights=weights)
-        transforms = self.decode_transforms(motion, times if query_times is None else query_times, centers=centers)
-        pred = self.deform(v0, weights, centers, transforms)
+        rig = self.rig(v0)
+        if motion_points is None:
+            motion = self.encode(vertices, rig)
+        else:
+            motion = self.encode(motion_points, rig, same_points=False)
+        transforms = self.decode_transforms(motion, times if query_times is None else query_times, centers=rig.centers)
+        pred = self.deform(v0, rig.weights, rig.centers, transforms)
         return {
-            "weights": weights,
-            "centers": centers,
+            "weights": rig.weights,
+            "centers": rig.centers,
             "motion": motion,
             "transforms": transforms,
             "vertices": pred,
         }
+
+    # ----------------------------------------------------------------------------------- inference
+    # The one chain of stage-1 inference: rig(V0) -> encode(tracks, rig) -> animate(V0, m, times, rig).
+    def rig(self, v0: Tensor) -> Rig:
+        """The rig of rest vertices v0 (B, N, 3): skinning weights (B, N, K) and part centres (B, K, 3) (Eq. 2)."""
+        weights = self.skinning_weights(v0)
+        return Rig(weights, part_centers(v0, weights))
+
+    def encode(self, points: Tensor, rig: Rig, *, same_points: bool = True) -> Tensor:
+        """Motion feature m (B, K, D) of point tracks (B, T, N, 3).
+
+        ``rig`` gives the part centres the encoder reads. ``same_points=True``: ``rig`` is the rig of
+        ``points[:, 0]``, and its weights pool the parts (``motion_pooling: parts``). ``False``: the tracks are
+        other points than the rig's (completion: noisy input tracks, rig of the frame-0 mesh), and the parts
+        pooling predicts the weights of ``points[:, 0]`` itself.
+        """
+        return self.encode_motion(points, rig.centers, weights=rig.weights if same_points else None)
+
+    def animate(self, v0: Tensor, motion: Tensor, times: Tensor, rig: Rig | None = None) -> Tensor:
+        """Skin rest vertices v0 (B, N, 3) with motion m (B, K, D) at times (B, T) -> (B, T, N, 3).
+        ``rig``: the rig of v0 (computed here when None)."""
+        rig = self.rig(v0) if rig is None else rig
+        transforms = self.decode_transforms(motion, times, centers=rig.centers)
+        return self.deform(v0, rig.weights, rig.centers, transforms)

@@ -15,6 +15,7 @@ import torch
 from torch import Tensor, nn
 
 from fourd.nn.triplane import TriplanePointNetEncoder, make_activation
+from fourd.ops.extract import extract_mesh
 from fourd.ops.triplane import PLANES, sample_planes
 
 __all__ = ["SDFNet", "PlaneAutoEncoder", "SDFDecoder", "kl_divergence"]
@@ -264,3 +265,16 @@ class SDFNet(nn.Module):
         if logvar is not None:
             out["kl"] = kl_divergence(mean, logvar)
         return out
+
+    @torch.inference_mode()
+    def extract_mesh(self, latent: Tensor, *, resolution: int = 128, method: str = "hierarchical",
+                     batch_points: int = 65536, precision: str = "fp32"):
+        """The zero level set of the SDF of one shape vector ``latent`` (D,) float, by marching cubes in the cube
+        (`fourd.ops.extract.extract_mesh`) -> (vertices (M, 3) float32 numpy, faces (F, 3) int64 numpy); no surface
+        inside the cube gives F = 0."""
+        if not isinstance(latent, Tensor) or latent.ndim != 1:
+            got = tuple(latent.shape) if isinstance(latent, Tensor) else type(latent).__name__
+            raise ValueError(f"latent must have shape (D,), got {got}")
+        planes = self.decode_planes(latent[None])
+        return extract_mesh(lambda p: self.sdf(planes, p[None])[0], resolution, method=method,
+                            batch_points=batch_points, precision=precision, device=latent.device)

@@ -4,14 +4,14 @@
 Completion runs the two stage-1 representations trained with ``task=completion`` (``input_key=input_points``):
 
 1. shape: ``s = f_p(input_points[0])`` — the SDF encoder reads the frame-0 input points;
-2. one mesh extraction of the SDF decoded from ``s`` (frame 0, :func:`fourd.systems.sdf.latent_mesh`);
-3. skinning weights ``W = g(V0)`` and part centres ``c = centres(V0, W)`` on that mesh's vertices ``V0``;
-4. motion ``m = encode_motion(input_points, c_motion)``; ``c_motion`` is, by default (``motion_centers="mesh"``),
-   the mesh's centres ``c``: in training (`DeformationModule.forward_batch` with ``input_key=input_points``) the
-   centres the motion encoder samples at come from the *clean* frame-0 vertices, whose stand-in at inference is
-   the extracted mesh, not the noisy input points. ``motion_centers="input"`` takes them from the skinning
-   predictor run on the frame-0 input points instead (the decoder and skinning still use ``c``);
-5. transforms ``T(t)`` at ``times`` decoded from ``m`` and ``c``; linear blend skinning of ``V0``.
+2. one mesh extraction of the SDF decoded from ``s`` (frame 0, `Stage1.extract`);
+3. the rig of that mesh's vertices ``V0`` (`DeformationNet.rig`: skinning weights ``W``, part centres ``c``);
+4. motion ``m = DeformationNet.encode(input_points, rig_motion)``; ``rig_motion`` is, by default
+   (``motion_centers="mesh"``), the mesh's rig: in training (`DeformationNet.forward` with ``motion_points``) the
+   rig the motion encoder reads comes from the *clean* frame-0 vertices, whose stand-in at inference is the
+   extracted mesh, not the noisy input points. ``motion_centers="input"`` takes the rig of the frame-0 input
+   points instead (the decoder and skinning still use the mesh's rig);
+5. `DeformationNet.animate`: transforms ``T(t)`` at ``times`` from ``m`` and ``c``; linear blend skinning of ``V0``.
 
 Every frame shares the one face list of step 2.
 """
@@ -28,7 +28,6 @@ import torch
 
 from fourd.data.formats import MeshSequence, atomic_path
 from fourd.eval.metrics import completion_metrics, format_table2
-from fourd.systems.sdf import latent_mesh
 
 log = logging.getLogger(__name__)
 
@@ -55,14 +54,14 @@ def _check_input_points(input_points) -> torch.Tensor:
 
 
 @torch.inference_mode()
-def complete(sdf_net, deformation_net, input_points: torch.Tensor, *, resolution: int = 128,
+def complete(stage1, input_points: torch.Tensor, *, resolution: int = 128,
              times: Optional[torch.Tensor] = None, motion_centers: str = "mesh", method: str = "hierarchical",
              batch_points: int = 65536, precision: str = "fp32") -> Dict[str, object]:
     """Complete one point-cloud sequence into a fixed-topology mesh sequence.
 
     Args:
-        sdf_net: the `SDFNet` of a completion SDF checkpoint (``encode`` reads (1, I, 3) points).
-        deformation_net: the `DeformationNet` of a completion deformation checkpoint.
+        stage1: the `Stage1` of completion checkpoints (trained with ``task=completion``: the SDF encoder reads
+            (1, I, 3) input points, the motion encoder the input tracks).
         input_points: (T, I, 3) float tensor, the same I (noisy) surface points tracked over T frames.
         resolution: marching-cubes samples per axis of the one frame-0 extraction.
         times: (T',) float tensor in [0, 1], the times to produce frames at; default ``linspace(0, 1, T)``.
@@ -81,7 +80,7 @@ def complete(sdf_net, deformation_net, input_points: torch.Tensor, *, resolution
     pts = _check_input_points(input_points)
     if motion_centers not in MOTION_CENTERS:
         raise ValueError(f"motion_centers must be one of {MOTION_CENTERS}, got {motion_centers!r}")
-    device = next(sdf_net.parameters()).device
+    device = stage1.device
     pts = pts.to(device)
     T = pts.shape[0]
     if times is None:
@@ -91,23 +90,23 @@ def complete(sdf_net, deformation_net, input_points: torch.Tensor, *, resolution
         raise ValueError(f"times must have shape (T',) with T' >= 1, got {tuple(times.shape)}")
     times = times.to(device)
 
-    shape = sdf_net.encode(pts[0][None])[0]  # (Ds,)
-    v, f = latent_mesh(sdf_net, shape, resolution=resolution, method=method, batch_points=batch_points,
-                       precision=precision)
-    if len(f) == 0:
+    shape = stage1.sdf.encode(pts[0][None])[0]  # (Ds,)
+    try:
+        v, f, _ = stage1.extract(shape, resolution=resolution, method=method, batch_points=batch_points,
+                                 precision=precision)
+    except ValueError:
         raise EmptySurfaceError("the SDF decoded from the frame-0 input points has no zero level set inside the "
-                                "cube: no surface to complete (an undertrained SDF checkpoint?)")
-    v0 = torch.as_tensor(np.asarray(v, np.float32), device=device)[None]  # (1, N, 3)
-    weights = deformation_net.skinning_weights(v0)  # (1, N, K)
-    centers = deformation_net.part_centers(v0, weights)  # (1, K, 3)
+                                "cube: no surface to complete (an undertrained SDF checkpoint?)") from None
+    net = stage1.deformation
+    v0 = v[None]  # (1, N, 3)
+    rig = net.rig(v0)  # weights (1, N, K), centres (1, K, 3)
     if motion_centers == "mesh":
-        encode_centers = centers
+        motion = net.encode(pts[None], rig, same_points=False)  # (1, K, Dm)
     else:
-        p0 = pts[0][None]  # (1, I, 3)
-        encode_centers = deformation_net.part_centers(p0, deformation_net.skinning_weights(p0))
-    motion = deformation_net.encode_motion(pts[None], encode_centers)  # (1, K, Dm)
-    transforms = deformation_net.decode_transforms(motion, times[None], centers=centers)  # (1, T', K, 7)
-    verts = deformation_net.deform(v0, weights, centers, transforms)[0]  # (T', N, 3)
+        motion = net.encode(pts[None], net.rig(pts[0][None]))
+    transforms = net.decode_transforms(motion, times[None], centers=rig.centers)  # (1, T', K, 7)
+    verts = net.deform(v0, rig.weights, rig.centers, transforms)[0]  # (T', N, 3)
+    weights, centers = rig
     return {
         "sequence": MeshSequence(verts.cpu().numpy(), f),
         "weights": weights[0].cpu().numpy(),
@@ -144,7 +143,7 @@ def summarize_rows(rows) -> dict:
     return out
 
 
-def evaluate_completion(sdf_module, deformation_module, dataset, *, resolution: int = 128,
+def evaluate_completion(stage1, dataset, *, resolution: int = 128,
                         num_surface_points: int = 100_000, max_items: Optional[int] = None, out_dir,
                         save_previews: int = 2, preview_frames: int = 6, preview_size: int = 160,
                         motion_centers: str = "mesh", method: str = "hierarchical", batch_points: int = 65536,
@@ -165,7 +164,7 @@ def evaluate_completion(sdf_module, deformation_module, dataset, *, resolution: 
       mesh, ground truth, on one camera.
 
     Args:
-        sdf_module, deformation_module: frozen `SDFModule` / `DeformationModule` (``load_module``).
+        stage1: the frozen `Stage1` of completion checkpoints.
         dataset: a `FourDDataset` (``get_mesh``, ``get_arrays``, ``names``).
         empty_surface: an item whose SDF has no surface is "record"ed (a row with ``error``, left out of the means,
             counted in ``num_empty``) or "raise"s `EmptySurfaceError`.
@@ -186,8 +185,7 @@ def evaluate_completion(sdf_module, deformation_module, dataset, *, resolution: 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     items_path = out_dir / "items.jsonl"
-    sdf_net, dfm_net = sdf_module.net, deformation_module.net
-    device = next(sdf_net.parameters()).device
+    device = stage1.device
     count = len(dataset) if max_items is None else min(max_items, len(dataset))
     rows, previews = [], []
     for i in range(count):
@@ -199,7 +197,7 @@ def evaluate_completion(sdf_module, deformation_module, dataset, *, resolution: 
                 raise ValueError(f"{dataset.path(i)}: cache item has no {key!r} (preprocess with completion inputs)")
         inputs = torch.as_tensor(arrays["input_points"], dtype=torch.float32, device=device)  # (T, I, 3)
         try:
-            out = complete(sdf_net, dfm_net, inputs, resolution=resolution, times=torch.as_tensor(arrays["times"]),
+            out = complete(stage1, inputs, resolution=resolution, times=torch.as_tensor(arrays["times"]),
                            motion_centers=motion_centers, method=method, batch_points=batch_points,
                            precision=precision)
         except EmptySurfaceError as exc:
@@ -227,8 +225,8 @@ def evaluate_completion(sdf_module, deformation_module, dataset, *, resolution: 
                 num_frames=preview_frames, size=preview_size, share_camera=True)))
     summary = summarize_rows(rows)
     summary.update(resolution=resolution, num_surface_points=num_surface_points, motion_centers=motion_centers,
-                   sdf_checkpoint=getattr(sdf_module, "checkpoint_path", None),
-                   deformation_checkpoint=getattr(deformation_module, "checkpoint_path", None))
+                   sdf_checkpoint=(stage1.sources.get("sdf") or {}).get("path"),
+                   deformation_checkpoint=(stage1.sources.get("deformation") or {}).get("path"))
     _write_json(out_dir / "metrics.json", summary)
     table = format_table2({method_name: summary})
     with atomic_path(out_dir / "table2.md") as tmp:

@@ -26,8 +26,6 @@ import numpy as np
 import torch
 
 from fourd.data.formats import MeshSequence
-from fourd.systems.deformation import deform_mesh
-from fourd.systems.stage1 import decode_latent, extract_surface
 
 __all__ = ["Sample", "generate", "decode_sample", "GENERATION_MODES"]
 
@@ -56,13 +54,13 @@ class Sample:
 
 
 @torch.inference_mode()
-def decode_sample(sdf_net, deformation_net, shape: torch.Tensor, motion: torch.Tensor, times: torch.Tensor, *,
+def decode_sample(stage1, shape: torch.Tensor, motion: torch.Tensor, times: torch.Tensor, *,
                   resolution: int = 128, method: str = "hierarchical", mode: str = "ours",
                   batch_points: int = 65536, precision: str = "fp32") -> Dict[str, object]:
-    """Decode one latent with timing: shape (Ds,), motion (K, Dm), times (T,) float in [0, 1] ->
+    """Decode one latent with timing through a `Stage1`: shape (Ds,), motion (K, Dm), times (T,) float in [0, 1] ->
     ``{"sequence": MeshSequence, "weights": (N, K) float32, "extract_seconds": float}``.
 
-    ``mode="ours"``: one frame-0 extraction, skinned at every t (same as `fourd.systems.stage1.decode_latent`).
+    ``mode="ours"``: one frame-0 extraction, skinned at every t (`Stage1.decode`, with the timing and weights).
     ``mode="per_frame"``: the timing baseline, one extraction per frame, each skinned with its own frame's
     transforms. An empty level set raises ValueError.
     """
@@ -73,14 +71,19 @@ def decode_sample(sdf_net, deformation_net, shape: torch.Tensor, motion: torch.T
     opts = dict(resolution=resolution, method=method, batch_points=batch_points, precision=precision)
     times = times.to(shape.device)
     if mode == "ours":
-        return decode_latent(sdf_net, deformation_net, shape, motion, times, **opts)
+        v0, faces, seconds = stage1.extract(shape, **opts)
+        rig = stage1.rig(v0)
+        verts = stage1.animate(v0, motion, times, rig=rig)
+        return {"sequence": MeshSequence(verts.cpu().numpy(), faces), "weights": rig.weights.cpu().numpy(),
+                "extract_seconds": seconds}
     frames, seconds, faces0, weights0 = [], 0.0, None, None
     for i in range(len(times)):
-        v_t, f_t, s = extract_surface(sdf_net, shape, **opts)  # a 4D field would be queried at times[i] here
+        v_t, f_t, s = stage1.extract(shape, **opts)  # a 4D field would be queried at times[i] here
         seconds += s
-        verts, weights = deform_mesh(deformation_net, v_t, motion, times[i : i + 1])  # (1, N_t, 3)
+        rig = stage1.rig(v_t)
+        verts = stage1.animate(v_t, motion, times[i : i + 1], rig=rig)  # (1, N_t, 3)
         if faces0 is None:
-            faces0, weights0 = f_t, weights
+            faces0, weights0 = f_t, rig.weights
         elif f_t.shape != faces0.shape or not np.array_equal(f_t, faces0):
             raise ValueError(f"per_frame mode: frame {i} extracted a different mesh ({len(f_t)} faces vs "
                              f"{len(faces0)}); such a field cannot form one MeshSequence")
@@ -95,7 +98,7 @@ def generate(module, num: int, *, num_frames: int = 16, resolution: int = 128, s
     """Sample ``num`` 4D shapes from a `LatentDiffusionModule` and decode each with its frozen stage-1 networks.
 
     Args:
-        module: the stage-2 `LatentDiffusionModule` (``module.sample``, ``split_latent``, ``stage1_nets()``).
+        module: the stage-2 `LatentDiffusionModule` (``module.sample``, ``split_latent``, its frozen ``stage1``).
         num: number of samples (>= 1).
         num_frames: T, frames at t = linspace(0, 1, T) (any T >= 1).
         resolution: marching-cubes grid samples per axis.
@@ -127,7 +130,6 @@ def generate(module, num: int, *, num_frames: int = 16, resolution: int = 128, s
     t0 = time.perf_counter()
     z = module.sample(num, condition_points=condition_points, seed=seed, sampler=sampler)  # (num, D)
     sample_share = (time.perf_counter() - t0) / num
-    sdf_net, deformation_net = module.stage1_nets()
     shapes, motions = module.split_latent(z)  # (num, Ds), (num, K, Dm)
     times = torch.linspace(0, 1, num_frames, device=z.device)
     out = []
@@ -135,7 +137,7 @@ def generate(module, num: int, *, num_frames: int = 16, resolution: int = 128, s
         t1 = time.perf_counter()
         latent = z[i].detach().cpu().numpy().astype(np.float32)
         try:
-            dec = decode_sample(sdf_net, deformation_net, shapes[i], motions[i], times, resolution=resolution,
+            dec = decode_sample(module.stage1, shapes[i], motions[i], times, resolution=resolution,
                                 method=method, mode=mode, batch_points=batch_points, precision=precision)
         except ValueError as exc:
             out.append(Sample(None, None, latent, 0.0, sample_share + time.perf_counter() - t1, str(exc)))

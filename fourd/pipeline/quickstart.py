@@ -15,7 +15,6 @@ import sys
 import time
 from pathlib import Path
 
-import torch
 from omegaconf import OmegaConf
 
 CONF_DIR = Path(__file__).resolve().parents[2] / "conf"
@@ -40,11 +39,10 @@ def _train(stage_overrides, run_dir: Path) -> dict:
 def run(cfg) -> dict:
     from fourd.data.datamodule import FourDDataModule
     from fourd.io.export import export_sequence
-    from fourd.io.preview import save_comparison, save_gif, save_strip
+    from fourd.io.preview import save_comparison, save_gif
     from fourd.pipeline.generate import generate
     from fourd.pipeline.retarget import retarget
     from fourd.systems.diffusion import LatentDiffusionModule
-    from fourd.systems.stage1 import load_module
 
     root = Path(cfg.output_dir) / "quickstart" / time.strftime("%Y-%m-%d_%H-%M-%S")
     root.mkdir(parents=True, exist_ok=True)
@@ -54,15 +52,14 @@ def run(cfg) -> dict:
     sdf = _train(common + list(cfg.sdf), root / "sdf")
     deformation = _train(common + list(cfg.deformation), root / "deformation")
     stage1 = [f"model.stage1.sdf={sdf['use']}", f"model.stage1.deformation={deformation['use']}"]
-    sizes = _latent_layout(sdf["use"], deformation["use"])
-    diffusion = _train(common + list(cfg.diffusion) + stage1 + sizes, root / "diffusion")
+    diffusion = _train(common + list(cfg.diffusion) + stage1, root / "diffusion")
     summary["stages"] = {"sdf": sdf, "deformation": deformation, "diffusion": diffusion}
     if cfg.conditional.enabled:
         summary["stages"]["diffusion_conditional"] = _train(
-            common + list(cfg.diffusion) + list(cfg.conditional.overrides) + stage1 + sizes,
+            common + list(cfg.diffusion) + list(cfg.conditional.overrides) + stage1,
             root / "diffusion_conditional")
 
-    module = load_module(diffusion["use"], expected=LatentDiffusionModule)
+    module = LatentDiffusionModule.load_from_checkpoint(diffusion["use"])
     s = cfg.samples
     samples = generate(module, s.num_samples, num_frames=s.num_frames, resolution=s.resolution, seed=s.seed)
     out = root / "samples"
@@ -86,14 +83,13 @@ def run(cfg) -> dict:
 
     # retargeting: one test sequence's motion on two other shapes
     r = cfg.retarget
-    sdf_net, def_net = module.stage1_nets()
     test = dm.dataset(r.split)
     motion_name = str(r.motion)
     motion = test.get_mesh(_item_index(test, motion_name, f"retarget.motion (split {r.split})"))
     rows = [(f"motion: {motion_name}", motion)]
     for name in r.shapes:
         shape = test.get_mesh(_item_index(test, str(name), f"retarget.shapes (split {r.split})"))
-        moved = retarget(sdf_net, def_net, shape_source=shape, motion_source=motion, resolution=r.resolution)
+        moved = retarget(module.stage1, shape_source=shape, motion_source=motion, resolution=r.resolution)
         export_sequence(moved, root / "retarget", f"{name}__with__{motion_name}", formats=["glb", "npz"])
         rows += [(f"shape: {name}", shape.select_frames([0] * motion.num_frames)), ("retargeted", moved)]
     summary["retarget_preview"] = str(save_comparison(root / "retarget" / "retarget.png", rows, num_frames=6, size=140))
@@ -113,9 +109,8 @@ def _conditional_samples(c, stage: dict, test, out: Path) -> dict:
     from fourd.io.preview import save_comparison
     from fourd.pipeline.generate import generate
     from fourd.systems.diffusion import LatentDiffusionModule
-    from fourd.systems.stage1 import load_module
 
-    module = load_module(stage["use"], expected=LatentDiffusionModule)
+    module = LatentDiffusionModule.load_from_checkpoint(stage["use"])
     count = min(int(c.num_conditions), len(test))
     points = np.stack([test.get_arrays(i)["condition_points"].astype(np.float32) for i in range(count)])
     samples = generate(module, count, num_frames=int(c.num_frames), resolution=int(c.resolution), seed=int(c.seed),
@@ -138,13 +133,6 @@ def _item_index(dataset, name: str, key: str) -> int:
     if name not in dataset.names:
         raise ValueError(f"{key}: no item {name!r}; the split has {', '.join(dataset.names)}")
     return dataset.names.index(name)
-
-
-def _latent_layout(sdf_ckpt, deformation_ckpt) -> list:
-    """model.shape_dim / num_parts / motion_dim overrides read from the stage-1 checkpoints' own configs."""
-    s = torch.load(sdf_ckpt, map_location="cpu", weights_only=True)["fourd_config"]["model"]["net"]
-    d = torch.load(deformation_ckpt, map_location="cpu", weights_only=True)["fourd_config"]["model"]["net"]
-    return [f"model.shape_dim={s['latent_dim']}", f"model.num_parts={d['num_parts']}", f"model.motion_dim={d['latent_dim']}"]
 
 
 def main(argv=None) -> None:

@@ -8,9 +8,9 @@ The output animates the SOURCE's own mesh (its vertices, faces and coordinate fr
    0, largest side to ``box_size`` = the preprocessing's 0.9); sequences and latents are already in it;
 3. motion m (K, Dm): a motion latent as given, or encoded from a target `MeshSequence` exactly like the training
    items (``motion_points`` vertices subsampled, the same in every frame; skinning weights and part centres of ITS
-   frame 0; ``encode_motion`` of the subsampled vertex tracks);
-4. skinning weights and part centres predicted on the SOURCE vertices; transforms
-   ``decode_transforms(m, t, centers=source_centres)`` at t = linspace(0, 1, T); LBS;
+   frame 0; `Stage1.encode_motion` of the subsampled vertex tracks);
+4. `Stage1.animate` of the SOURCE vertices: their own rig (skinning weights, part centres), the transforms at
+   t = linspace(0, 1, T), LBS;
 5. the result is mapped back with the inverse of step 2 (``x / scale + center``), so the user gets their mesh in
    their own coordinates.
 """
@@ -25,8 +25,6 @@ import torch
 
 from fourd.data.formats import MeshSequence
 from fourd.io.export import load_mesh
-from fourd.systems.deformation import deform_mesh
-from fourd.systems.sdf import latent_mesh
 
 __all__ = ["retarget", "normalise_mesh", "denormalise", "encode_sequence_motion"]
 
@@ -57,7 +55,7 @@ def denormalise(vertices: np.ndarray, center: np.ndarray, scale: float) -> np.nd
 
 
 @torch.inference_mode()
-def encode_sequence_motion(deformation_net, seq: MeshSequence, *, motion_points: int = 4096,
+def encode_sequence_motion(stage1, seq: MeshSequence, *, motion_points: int = 4096,
                            motion_frames: Optional[int] = None, seed: int = 0) -> torch.Tensor:
     """Motion latent m (K, Dm) of a vertex sequence (vertices (T, N, 3), in the training cube), as in training:
     ``motion_points`` vertices subsampled with a seeded generator (the same indices in every frame; with
@@ -74,15 +72,11 @@ def encode_sequence_motion(deformation_net, seq: MeshSequence, *, motion_points:
     rng = np.random.default_rng(seed)
     n = verts.shape[1]
     idx = rng.choice(n, size=motion_points, replace=n < motion_points)
-    device = next(deformation_net.parameters()).device
-    tracks = torch.as_tensor(np.ascontiguousarray(verts[:, idx]), device=device)[None]  # (1, T, V, 3)
-    v0 = tracks[:, 0]
-    weights = deformation_net.skinning_weights(v0)  # (1, V, K)
-    centers = deformation_net.part_centers(v0, weights)  # (1, K, 3)
-    return deformation_net.encode_motion(tracks, centers, weights=weights)[0]  # (K, Dm)
+    tracks = torch.as_tensor(np.ascontiguousarray(verts[:, idx]), device=stage1.device)[None]  # (1, T, V, 3)
+    return stage1.encode_motion(tracks)[0]  # (K, Dm)
 
 
-def _source_mesh(sdf_net, shape_source: Source, *, resolution: int, method: str):
+def _source_mesh(stage1, shape_source: Source, *, resolution: int, method: str):
     """-> (vertices (N, 3) float32, faces (F, 3) int64, is_user_file)."""
     if isinstance(shape_source, MeshSequence):
         return shape_source.vertices[0], shape_source.faces, False
@@ -90,26 +84,27 @@ def _source_mesh(sdf_net, shape_source: Source, *, resolution: int, method: str)
         v, f = load_mesh(shape_source)
         return v, f, True
     if isinstance(shape_source, (torch.Tensor, np.ndarray)):
-        if sdf_net is None:
-            raise ValueError("shape_source is a shape latent, which needs sdf_net (got None)")
-        s = torch.as_tensor(shape_source, dtype=torch.float32, device=next(sdf_net.parameters()).device)
-        if s.ndim != 1 or s.shape[0] != sdf_net.latent_dim:
-            raise ValueError(f"shape_source latent must have shape ({sdf_net.latent_dim},), got {tuple(s.shape)}")
-        v, f = latent_mesh(sdf_net, s, resolution=resolution, method=method)
-        if len(f) == 0:
-            raise ValueError("shape_source: the decoded SDF has no zero level set inside the cube: no surface")
-        return np.asarray(v, np.float32), np.asarray(f, np.int64), False
+        if stage1.sdf is None:
+            raise ValueError("shape_source is a shape latent, which needs a Stage1 with an SDF network")
+        s = torch.as_tensor(shape_source, dtype=torch.float32, device=stage1.device)
+        if s.ndim != 1 or s.shape[0] != stage1.sdf.latent_dim:
+            raise ValueError(f"shape_source latent must have shape ({stage1.sdf.latent_dim},), got {tuple(s.shape)}")
+        try:
+            v, f, _ = stage1.extract(s, resolution=resolution, method=method)
+        except ValueError as exc:
+            raise ValueError(f"shape_source: {exc}") from None
+        return v.cpu().numpy().astype(np.float32), f, False
     raise ValueError(f"shape_source must be a MeshSequence, a mesh file path or a shape latent (D,), "
                      f"got {type(shape_source).__name__}")
 
 
-def _motion_latent(deformation_net, motion_source, *, motion_points: int, motion_frames: Optional[int], seed: int):
+def _motion_latent(stage1, motion_source, *, motion_points: int, motion_frames: Optional[int], seed: int):
     if isinstance(motion_source, MeshSequence):
-        return encode_sequence_motion(deformation_net, motion_source, motion_points=motion_points,
+        return encode_sequence_motion(stage1, motion_source, motion_points=motion_points,
                                       motion_frames=motion_frames, seed=seed)
     if isinstance(motion_source, (torch.Tensor, np.ndarray)):
-        m = torch.as_tensor(motion_source, dtype=torch.float32, device=next(deformation_net.parameters()).device)
-        want = (deformation_net.num_parts, deformation_net.latent_dim)
+        m = torch.as_tensor(motion_source, dtype=torch.float32, device=stage1.device)
+        want = (stage1.deformation.num_parts, stage1.deformation.latent_dim)
         if tuple(m.shape) != want:
             raise ValueError(f"motion_source latent must have shape {want} (K, Dm), got {tuple(m.shape)}")
         return m
@@ -118,15 +113,14 @@ def _motion_latent(deformation_net, motion_source, *, motion_points: int, motion
 
 
 @torch.inference_mode()
-def retarget(sdf_net, deformation_net, *, shape_source: Source, motion_source, num_frames: Optional[int] = None,
+def retarget(stage1, *, shape_source: Source, motion_source, num_frames: Optional[int] = None,
              resolution: int = 128, method: str = "hierarchical", normalize: Optional[bool] = None,
              box_size: float = 0.9, motion_points: int = 4096, motion_frames: Optional[int] = None,
              seed: int = 0) -> MeshSequence:
     """Animate ``shape_source``'s mesh with ``motion_source``'s motion (see the module docstring).
 
     Args:
-        sdf_net: the stage-1 `SDFNet` (only used for a shape latent; may be None otherwise).
-        deformation_net: the stage-1 `DeformationNet`.
+        stage1: the frozen `fourd.pipeline.stage1.Stage1` (its SDF is only used for a shape latent and may be None).
         shape_source: a `MeshSequence` (frame 0 is used), a mesh file (.obj/.ply/.off/...), or s (Ds,) float.
         motion_source: a `MeshSequence` (vertices (T', N', 3), in the training cube) or m (K, Dm) float.
         num_frames: T of the output; None: the motion sequence's T', or 16 for a motion latent.
@@ -139,19 +133,17 @@ def retarget(sdf_net, deformation_net, *, shape_source: Source, motion_source, n
     """
     if num_frames is not None and num_frames < 1:
         raise ValueError(f"num_frames must be >= 1 or None, got {num_frames}")
-    v, faces, is_file = _source_mesh(sdf_net, shape_source, resolution=resolution, method=method)
+    v, faces, is_file = _source_mesh(stage1, shape_source, resolution=resolution, method=method)
     normalize = is_file if normalize is None else bool(normalize)
     center, scale = np.zeros(3), 1.0
     if normalize:
         v, center, scale = normalise_mesh(v, box_size=box_size)
-    motion = _motion_latent(deformation_net, motion_source, motion_points=motion_points,
+    motion = _motion_latent(stage1, motion_source, motion_points=motion_points,
                             motion_frames=motion_frames, seed=seed)
     if num_frames is None:
         num_frames = motion_source.num_frames if isinstance(motion_source, MeshSequence) else 16
-    device = motion.device
-    times = torch.linspace(0, 1, num_frames, device=device)
-    verts, _ = deform_mesh(deformation_net, torch.as_tensor(np.asarray(v, np.float32), device=device), motion, times)
-    out = verts.cpu().numpy()  # (T, N, 3)
+    times = torch.linspace(0, 1, num_frames, device=motion.device)
+    out = stage1.animate(np.asarray(v, np.float32), motion, times).cpu().numpy()  # (T, N, 3)
     if normalize:
         out = denormalise(out, center, scale)
     if not np.isfinite(out).all():

@@ -12,6 +12,7 @@ import lightning as L
 import torch
 from omegaconf import DictConfig, OmegaConf
 
+from fourd.checkpoints import CheckpointError, instantiate, read_checkpoint
 from fourd.systems.base import NonFiniteLossError
 
 log = logging.getLogger(__name__)
@@ -44,9 +45,39 @@ def resolve_checkpoint(ckpt_path: Optional[str], cfg: DictConfig, run_dir: Path)
     return str(path)
 
 
-def build_module(cfg: DictConfig) -> L.LightningModule:
-    module = hydra.utils.instantiate(cfg.model)
-    module.fourd_config = OmegaConf.to_container(cfg, resolve=True)
+def read_resume_checkpoint(path: str, cfg: DictConfig) -> dict:
+    """The checkpoint to resume ``cfg`` from, checked before anything is written: readable, safe, of the same system
+    class, a training state (optimizer and loop states). Anything else is a one-line `CheckpointError`."""
+    ckpt = read_checkpoint(path, expected_target=cfg.model._target_)
+    missing = [k for k in ("optimizer_states", "loops", "epoch", "global_step") if k not in ckpt]
+    if missing:
+        raise CheckpointError(f"{path}: not a training state to resume (no {', '.join(missing)}); a run folder's "
+                              "checkpoints/last.ckpt is")
+    return ckpt
+
+
+def check_weights_fit(module: L.LightningModule, ckpt: dict, path: str) -> None:
+    """`CheckpointError` unless the checkpoint's weights have exactly the module's names and shapes."""
+    mine = {k: tuple(v.shape) for k, v in module.state_dict().items()}
+    theirs = {k: tuple(v.shape) for k, v in ckpt["state_dict"].items()}
+    if mine == theirs:
+        return
+    extra, lacking = sorted(set(theirs) - set(mine)), sorted(set(mine) - set(theirs))
+    shape = sorted(k for k in set(mine) & set(theirs) if mine[k] != theirs[k])
+    detail = (f"unexpected {extra[0]!r}" if extra else f"missing {lacking[0]!r}" if lacking else
+              f"{shape[0]!r} is {theirs[shape[0]]} in the file, {mine[shape[0]]} in this config")
+    raise CheckpointError(f"{path}: its weights do not fit the network this config builds ({detail}; "
+                          f"{len(extra)} unexpected, {len(lacking)} missing, {len(shape)} of other shapes)")
+
+
+def build_module(cfg: DictConfig, checkpoint: Optional[dict] = None, source: str = "") -> L.LightningModule:
+    """The system of ``cfg.model`` (a trusted, live config), with the run config attached; resuming, the objects the
+    checkpoint supplies (stage 2: its embedded stage 1) instead of loading them again."""
+    objects = {}
+    if checkpoint is not None:
+        objects = hydra.utils.get_class(cfg.model._target_).checkpoint_objects(checkpoint, source)
+    module = instantiate(cfg.model, "the run config", trusted=True, **objects)
+    module.set_run_config(OmegaConf.to_container(cfg, resolve=True))
     return module
 
 
@@ -91,24 +122,27 @@ def train(cfg: DictConfig, run_dir: Optional[Path] = None) -> dict:
     """
     run_dir = Path(run_dir) if run_dir is not None else run_directory(cfg)
     ckpt = resolve_checkpoint(cfg.ckpt_path, cfg, run_dir)
-    if ckpt is not None and Path(ckpt).parent.name == "checkpoints":
-        # resume inside the checkpoint's own run folder: TensorBoard curves and best-checkpoint tracking continue
-        run_dir = Path(ckpt).parent.parent
-        log.info("resuming %s in its run folder %s", ckpt, run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
+    resumed = read_resume_checkpoint(ckpt, cfg) if ckpt is not None else None
     if cfg.hardware.threads:
         torch.set_num_threads(int(cfg.hardware.threads))
     L.seed_everything(cfg.seed, workers=True)
+    module = build_module(cfg, resumed, ckpt or "")
+    if resumed is not None:
+        check_weights_fit(module, resumed, ckpt)
+        del resumed  # Lightning reads the file again in fit()
+        if Path(ckpt).parent.name == "checkpoints":
+            # resume inside the checkpoint's own run folder: TensorBoard curves and best-checkpoint tracking continue
+            run_dir = Path(ckpt).parent.parent
+            log.info("resuming %s in its run folder %s", ckpt, run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / ("config.yaml" if ckpt is None else f"config-resumed-{time.strftime('%Y%m%d-%H%M%S')}.yaml")).write_text(
         OmegaConf.to_yaml(cfg, resolve=True))
-    module = build_module(cfg)
-    if hasattr(module, "latents_file"):  # stage 2: encode the dataset with the frozen stage-1 checkpoints first
+    if hasattr(module, "latents_file"):  # stage 2: encode the dataset with the frozen stage 1 first
         from fourd.data.datamodule import FourDDataModule
         from fourd.pipeline.latents import ensure_latents
 
         module.latents_file = module.latents_file or str(run_dir / "latents.npz")
-        ensure_latents(module.latents_file, module.stage1["sdf"], module.stage1["deformation"],
-                       FourDDataModule(cfg.dataset, seed=cfg.seed, progress=False))
+        ensure_latents(module.latents_file, module.stage1, FourDDataModule(cfg.dataset, seed=cfg.seed, progress=False))
     datamodule = build_datamodule(cfg, module)
     trainer = build_trainer(cfg, run_dir, module.monitor)
     last = run_dir / "checkpoints" / "last.ckpt"

@@ -1,5 +1,6 @@
 """What every system shares: optimiser / scheduler from partial configs, the non-finite-loss guard, the config
-stored in each checkpoint (so a checkpoint rebuilds its own network), and TensorBoard helpers."""
+stored in each checkpoint (so a checkpoint rebuilds its own network), safe loading from a checkpoint
+(``SDFModule.load_from_checkpoint(path)``, through `fourd.checkpoints`), and TensorBoard helpers."""
 
 from __future__ import annotations
 
@@ -8,6 +9,8 @@ from typing import Any, Callable, Dict, Optional
 import lightning as L
 import numpy as np
 import torch
+
+from fourd.checkpoints import CheckpointError, checkpoint_file, instantiate, read_checkpoint
 
 
 class NonFiniteLossError(RuntimeError):
@@ -43,9 +46,41 @@ class BaseModule(L.LightningModule):
                 "the last good checkpoint is kept. Lower the learning rate or check the data."
             )
 
+    def set_run_config(self, config: Dict[str, Any]) -> None:
+        """The full run config (plain containers): stored in every checkpoint, its ``model`` section as the
+        module's hyperparameters (``hparams``, ``hyper_parameters`` in the checkpoint)."""
+        self.fourd_config = config
+        self.save_hyperparameters(dict(config["model"]), logger=False)
+
     def on_save_checkpoint(self, checkpoint: Dict[str, Any]) -> None:
         if self.fourd_config is not None:
             checkpoint["fourd_config"] = self.fourd_config
+
+    @classmethod
+    def checkpoint_objects(cls, checkpoint: Dict[str, Any], source: str) -> Dict[str, Any]:
+        """Constructor arguments a checkpoint supplies beyond its config (stage 2: the embedded stage 1)."""
+        return {}
+
+    @classmethod
+    def load_from_checkpoint(cls, checkpoint_path, map_location="cpu", strict: bool = True, *,
+                             prefer: str = "best", **_ignored):
+        """Rebuild the system a fourd checkpoint holds (a ``.ckpt`` file, or a run folder's one best checkpoint or
+        ``last.ckpt`` with ``prefer="last"``) from its stored config, safely (every ``_target_`` allowlisted, no
+        pickles), load its weights strictly and return it in eval mode. Called on a subclass, the checkpoint
+        must hold that class. Anything else is a `CheckpointError` naming the file."""
+        file = checkpoint_file(checkpoint_path, prefer=prefer)
+        expected = None if cls is BaseModule else f"{cls.__module__}.{cls.__qualname__}"
+        ckpt = read_checkpoint(file, map_location=map_location, expected_target=expected)
+        config = ckpt["fourd_config"]
+        module = instantiate(config["model"], f"{file} (model)", **cls_of(config).checkpoint_objects(ckpt, str(file)))
+        try:
+            module.load_state_dict(ckpt["state_dict"], strict=strict)
+        except RuntimeError as exc:
+            raise CheckpointError(f"{file}: weights do not match the network its config builds: "
+                                  f"{str(exc).splitlines()[0]}") from None
+        module.set_run_config(config)
+        module.checkpoint_path = str(file)
+        return module.to(map_location).eval()
 
     def on_train_epoch_start(self) -> None:
         opt = self.optimizers()
@@ -80,6 +115,13 @@ class BaseModule(L.LightningModule):
     def visual_epoch(self, every: int) -> bool:
         """Whether this validation pass draws pictures (every ``every`` epochs; never in sanity checking)."""
         return every > 0 and not self.trainer.sanity_checking and (self.current_epoch % every == 0 or self.trainer.fast_dev_run)
+
+
+def cls_of(config: Dict[str, Any]) -> type:
+    """The system class a run config's (allowlisted) ``model._target_`` names."""
+    from hydra.utils import get_class
+
+    return get_class(config["model"]["_target_"])
 
 
 def val_dataset(module: L.LightningModule, split: str = "val"):

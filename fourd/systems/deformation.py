@@ -5,25 +5,11 @@ from __future__ import annotations
 
 from typing import Callable, Dict, Optional
 
-import numpy as np
 import torch
 
 from fourd.data.formats import MeshSequence
 from fourd.nn.deformation import DeformationNet, correspondence_loss
 from fourd.systems.base import BaseModule, val_dataset
-
-
-def deform_mesh(net: DeformationNet, mesh_v0: torch.Tensor, motion: torch.Tensor, times: torch.Tensor):
-    """Skin a full frame-0 mesh (N, 3) with motion feature (K, D) at ``times`` (T,).
-
-    Skinning weights and part centres come from the mesh itself (as in generation); returns
-    (vertices (T, N, 3), weights (N, K)).
-    """
-    v0 = mesh_v0[None]
-    weights = net.skinning_weights(v0)
-    centers = net.part_centers(v0, weights)
-    transforms = net.decode_transforms(motion[None], times[None], centers=centers)
-    return net.deform(v0, weights, centers, transforms)[0], weights[0]
 
 
 class DeformationModule(BaseModule):
@@ -53,16 +39,10 @@ class DeformationModule(BaseModule):
         self.input_key = input_key
 
     def forward_batch(self, batch: Dict[str, torch.Tensor]) -> Dict[str, torch.Tensor]:
-        """The deformation net on a batch, the motion encoded from ``batch[input_key]``."""
-        if self.input_key == "vertices":
-            return self.net(batch["vertices"], batch["times"])
-        v0 = batch["vertices"][:, 0]
-        weights = self.net.skinning_weights(v0)
-        centers = self.net.part_centers(v0, weights)
-        motion = self.net.encode_motion(batch[self.input_key], centers)
-        transforms = self.net.decode_transforms(motion, batch["times"], centers=centers)
-        return {"weights": weights, "centers": centers, "motion": motion, "transforms": transforms,
-                "vertices": self.net.deform(v0, weights, centers, transforms)}
+        """The deformation net on a batch, the motion encoded from ``batch[input_key]`` (the rig always comes from
+        the clean frame-0 vertices, as at inference it comes from the frame-0 mesh)."""
+        motion_points = None if self.input_key == "vertices" else batch[self.input_key]
+        return self.net(batch["vertices"], batch["times"], motion_points=motion_points)
 
     def losses(self, batch: Dict[str, torch.Tensor]) -> Dict[str, torch.Tensor]:
         out = self.forward_batch(batch)
@@ -94,8 +74,10 @@ class DeformationModule(BaseModule):
         if dataset is None:
             return
         gt = dataset.get_mesh(int(batch["index"][0]))
-        mesh_v0 = torch.as_tensor(gt.vertices[0], device=self.device)
-        pred, weights = deform_mesh(self.net, mesh_v0, out["motion"][0], batch["times"][0])
+        mesh_v0 = torch.as_tensor(gt.vertices[0], device=self.device)[None]
+        rig = self.net.rig(mesh_v0)
+        pred = self.net.animate(mesh_v0, out["motion"][:1], batch["times"][:1], rig)[0]
+        weights = rig.weights[0]
         pred = MeshSequence(pred.detach().cpu().numpy(), gt.faces)
         rows = [("predicted", pred), ("ground truth", gt)]
         self.log_image("val/sequence", comparison_image(rows, num_frames=self.image_frames, size=160, share_camera=True))

@@ -1,23 +1,33 @@
-"""`LatentDiffusionModule`: stage 2, diffusion over z = [s | m] encoded by the frozen stage-1 networks (Sec. 3.2)."""
+"""`LatentDiffusionModule`: stage 2, diffusion over z = [s | m] encoded by the frozen stage-1 networks (Sec. 3.2).
+
+Stage 1 is a frozen submodule (`fourd.pipeline.stage1.Stage1`, as latent-diffusion holds its first stage): its
+weights are part of this system's state dict and its configs and provenance (source paths, sha256) are stored in
+the checkpoint's ``stage1`` section, so a stage-2 checkpoint decodes the same whatever later happens to the
+stage-1 run folders. The latent layout (shape_dim, num_parts, motion_dim) is read from the stage-1 networks.
+"""
 
 from __future__ import annotations
 
-from typing import Callable, Dict, Optional
+from collections.abc import Mapping
+from typing import Any, Callable, Dict, Optional, Union
 
 import torch
 from torch import nn
 
+from fourd.checkpoints import CheckpointError
 from fourd.diffusion import GaussianDiffusion
+from fourd.pipeline.stage1 import Stage1
 from fourd.systems.base import BaseModule
 
 
 class LatentDiffusionModule(BaseModule):
     """Args:
-        prior: the denoiser (`fourd.nn.prior.PriorTransformer`), with the `fourd.diffusion` model interface.
+        prior: the denoiser (`fourd.nn.prior.PriorTransformer`) as a partial that takes the latent layout
+            (``latent_dim``, ``shape_dim``, ``num_parts``, ``motion_dim``), or a built module of that layout.
         diffusion: the `GaussianDiffusion` process (schedule, objective, samplers).
-        stage1: ``{"sdf": run folder or .ckpt, "deformation": run folder or .ckpt}``, the frozen stage-1 systems.
+        stage1: the frozen `Stage1`, or ``{"sdf": .ckpt or run folder, "deformation": ...}`` to load it from
+            (``prefer``: a run folder's one best checkpoint, or ``last``).
         latents_file: where the encoded latents live (made by train.py when missing or stale).
-        shape_dim, num_parts, motion_dim: the latent layout, z = [s (shape_dim) | m (num_parts x motion_dim)].
         condition: ``"none"`` (unconditional) or ``"pointcloud"`` (the batch's ``condition_points``).
         condition_encoder: the point-cloud encoder (`fourd.nn.condition.PointCloudEncoder`) when conditional.
         condition_dropout: probability of dropping the condition per sample (classifier-free guidance).
@@ -29,8 +39,8 @@ class LatentDiffusionModule(BaseModule):
     monitor = "val/loss"
 
     def __init__(self, prior: nn.Module, diffusion: GaussianDiffusion, *, optimizer: Callable,
-                 scheduler: Optional[Callable] = None, stage1: Dict[str, str], latents_file: str,
-                 shape_dim: int, num_parts: int, motion_dim: int, condition: str = "none",
+                 scheduler: Optional[Callable] = None, stage1: Union[Stage1, Dict[str, str]],
+                 latents_file: Optional[str] = None, condition: str = "none",
                  condition_encoder: Optional[nn.Module] = None, condition_dropout: float = 0.1,
                  sampler: Optional[Dict] = None, sample_every_n_epochs: int = 100, num_preview_samples: int = 2,
                  preview_resolution: int = 64, preview_frames: int = 6):
@@ -39,15 +49,20 @@ class LatentDiffusionModule(BaseModule):
             raise ValueError(f"model.condition must be 'none' or 'pointcloud' for diffusion, got {condition!r}")
         if condition == "pointcloud" and condition_encoder is None:
             raise ValueError("model.condition=pointcloud needs model.condition_encoder")
+        if isinstance(stage1, Mapping):
+            stage1 = Stage1.from_checkpoints(stage1["sdf"], stage1["deformation"], prefer=stage1.get("prefer", "best"))
+        self.stage1 = stage1
+        layout = stage1.layout
+        self.shape_dim, self.num_parts, self.motion_dim = layout["shape_dim"], layout["num_parts"], layout["motion_dim"]
+        self.latent_dim = self.shape_dim + self.num_parts * self.motion_dim
+        if not isinstance(prior, nn.Module):
+            prior = prior(latent_dim=self.latent_dim, **layout)
         self.prior = prior
         self.diffusion = diffusion
         self.condition = condition
         self.condition_encoder = condition_encoder if condition == "pointcloud" else None
         self.condition_dropout = condition_dropout
-        self.stage1 = dict(stage1)
         self.latents_file = latents_file
-        self.shape_dim, self.num_parts, self.motion_dim = shape_dim, num_parts, motion_dim
-        self.latent_dim = shape_dim + num_parts * motion_dim
         self.sampler = {"name": "ddim", "steps": 50, "eta": 0.0, "guidance_scale": 1.0, **(sampler or {})}
         self.sample_every_n_epochs = sample_every_n_epochs
         self.num_preview_samples = num_preview_samples
@@ -56,7 +71,18 @@ class LatentDiffusionModule(BaseModule):
         self.register_buffer("latent_mean", torch.zeros(self.latent_dim))
         self.register_buffer("latent_std", torch.ones(self.latent_dim))
         self.register_buffer("stats_set", torch.tensor(False))
-        self._stage1_cache = None
+
+    # ------------------------------------------------------------------------------------------ checkpoints
+    def on_save_checkpoint(self, checkpoint: Dict[str, Any]) -> None:
+        super().on_save_checkpoint(checkpoint)
+        checkpoint["stage1"] = self.stage1.stored()
+
+    @classmethod
+    def checkpoint_objects(cls, checkpoint: Dict[str, Any], source: str) -> Dict[str, Any]:
+        if not isinstance(checkpoint.get("stage1"), dict):
+            raise CheckpointError(f"{source}: a stage-2 checkpoint without its embedded stage 1 (made before stage 1 "
+                                  "was embedded?); retrain stage 2")
+        return {"stage1": Stage1.from_stored(checkpoint["stage1"], source)}
 
     def datamodule_kwargs(self) -> Dict[str, str]:
         return {"latents": self.latents_file}
@@ -125,26 +151,11 @@ class LatentDiffusionModule(BaseModule):
                                   generator=gen, device=self.device)
         return self.denormalize(x)
 
-    def stage1_nets(self):
-        """The frozen stage-1 networks (SDF, deformation), loaded once from ``stage1``."""
-        if self._stage1_cache is None:
-            from fourd.systems.deformation import DeformationModule
-            from fourd.systems.sdf import SDFModule
-            from fourd.systems.stage1 import load_module
-
-            sdf = load_module(self.stage1["sdf"], expected=SDFModule, device=self.device).net
-            dfm = load_module(self.stage1["deformation"], expected=DeformationModule, device=self.device).net
-            self._stage1_cache = (sdf, dfm)
-        return self._stage1_cache
-
     def decode(self, z: torch.Tensor, num_frames: int = 16, *, resolution: int = 128, **kwargs):
-        """z (D,) -> ``{"sequence": MeshSequence, "weights": (N, K)}`` (see `fourd.systems.stage1.decode_latent`)."""
-        from fourd.systems.stage1 import decode_latent
-
-        sdf, dfm = self.stage1_nets()
+        """z (D,) -> `MeshSequence` at ``num_frames`` times in [0, 1] (`Stage1.decode`)."""
         shape, motion = self.split_latent(z[None])
         times = torch.linspace(0, 1, num_frames, device=z.device)
-        return decode_latent(sdf, dfm, shape[0], motion[0], times, resolution=resolution, **kwargs)
+        return self.stage1.decode(shape[0], motion[0], times, resolution=resolution, **kwargs)
 
     def _previews(self, batch) -> None:
         from fourd.io.preview import comparison_image
@@ -155,7 +166,7 @@ class LatentDiffusionModule(BaseModule):
         rows = []
         for i in range(n):
             try:
-                seq = self.decode(z[i], self.preview_frames, resolution=self.preview_resolution)["sequence"]
+                seq = self.decode(z[i], self.preview_frames, resolution=self.preview_resolution)
             except ValueError:
                 continue  # an early model may decode no surface
             rows.append((f"sample {i}", seq))

@@ -9,19 +9,8 @@ import torch
 
 from fourd.data.formats import MeshSequence
 from fourd.nn.shape import SDFNet
-from fourd.ops.extract import extract_mesh
 from fourd.ops.mesh_sdf import interpolate_surface, sample_surface
 from fourd.systems.base import BaseModule, val_dataset
-
-
-def latent_mesh(net: SDFNet, latent: torch.Tensor, *, resolution: int, batch_points: int = 65536,
-                method: str = "hierarchical", precision: str = "fp32"):
-    """Extract the zero level set of the SDF decoded from one shape vector ``latent`` (D,) -> (V (M,3), F (F,3))."""
-    with torch.inference_mode():
-        planes = net.decode_planes(latent[None])
-        fn = lambda p: net.sdf(planes, p[None])[0]  # noqa: E731
-        return extract_mesh(fn, resolution, method=method, batch_points=batch_points, precision=precision,
-                            device=latent.device)
 
 
 class SDFModule(BaseModule):
@@ -105,7 +94,7 @@ class SDFModule(BaseModule):
         ious, chamfers, images = [], [], []
         rng = np.random.default_rng(0)
         for i in range(min(self.num_mesh_items, latents.shape[0])):
-            v, f = latent_mesh(self.net, latents[i], resolution=self.mesh_resolution)
+            v, f = self.net.extract_mesh(latents[i], resolution=self.mesh_resolution)
             occ_p = batch["occupancy_points"][i, 0].cpu().numpy()
             occ = batch["occupancy"][i, 0].cpu().numpy() > 0.5
             gt = dataset.get_mesh(int(batch["index"][i])) if dataset is not None else None

@@ -13,6 +13,22 @@ from omegaconf import DictConfig
 from fourd.pipeline.training import run_directory
 
 
+def command_device(cfg: DictConfig) -> str:
+    """The torch device every command runs on, from the ``hardware`` group (the one device rule of train.py and
+    evaluate.py): accelerator ``cpu`` -> "cpu"; ``gpu`` / ``cuda`` -> "cuda" (an error without CUDA); ``auto`` ->
+    CUDA when available, else the CPU."""
+    acc = str(cfg.hardware.accelerator)
+    if acc == "cpu":
+        return "cpu"
+    if acc in ("gpu", "cuda"):
+        if not torch.cuda.is_available():
+            raise ValueError(f"hardware.accelerator={acc!r}, but CUDA is not available (use hardware=cpu)")
+        return "cuda"
+    if acc == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    raise ValueError(f"hardware.accelerator must be cpu, gpu or auto for evaluate.py, got {acc!r}")
+
+
 def run_command(cfg: DictConfig, run_dir: Optional[Path] = None) -> dict:
     """Run ``cfg.command`` into ``run_dir`` (default: the Hydra run folder) and write ``summary.json`` there."""
     name = cfg.command.name

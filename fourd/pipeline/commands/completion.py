@@ -6,25 +6,24 @@ import logging
 from pathlib import Path
 
 from fourd.data.datamodule import FourDDataModule
+from fourd.pipeline.commands import command_device
 from fourd.pipeline.complete import evaluate_completion
-from fourd.systems.deformation import DeformationModule
-from fourd.systems.sdf import SDFModule
-from fourd.systems.stage1 import load_module
+from fourd.pipeline.stage1 import Stage1
 
 log = logging.getLogger(__name__)
 
 
 def run(cfg, run_dir: Path) -> dict:
     c = cfg.command
-    sdf = load_module(c.sdf, expected=SDFModule, device=c.device)
-    dfm = load_module(c.deformation, expected=DeformationModule, device=c.device)
-    for what, module in (("sdf", sdf), ("deformation", dfm)):
-        if getattr(module, "input_key", "vertices") != "input_points":
+    stage1 = Stage1.from_checkpoints(c.sdf, c.deformation, device=command_device(cfg))
+    input_keys = {k: v["input_key"] for k, v in stage1.sources.items()}
+    for what, key in input_keys.items():
+        if key != "input_points":
             log.warning("command.%s=%s was trained with input_key=%r, not 'input_points' (task=completion)",
-                        what, module.checkpoint_path, module.input_key)
+                        what, stage1.sources[what]["path"], key)
     dataset = FourDDataModule(cfg.dataset, seed=cfg.seed).dataset(c.split)
     result = evaluate_completion(
-        sdf, dfm, dataset, resolution=c.resolution, num_surface_points=c.num_surface_points, max_items=c.max_items,
+        stage1, dataset, resolution=c.resolution, num_surface_points=c.num_surface_points, max_items=c.max_items,
         out_dir=run_dir, save_previews=c.previews, preview_frames=c.preview_frames, motion_centers=c.motion_centers,
         method=c.method, batch_points=c.batch_points, precision=c.precision, empty_surface=c.empty_surface,
         seed=cfg.seed, method_name=c.method_name)
@@ -33,7 +32,7 @@ def run(cfg, run_dir: Path) -> dict:
     return {"split": c.split, "iou": m["iou"], "chamfer_l1": m["chamfer_l1"], "correspondence": m["correspondence"],
             "num_items": m["num_items"], "num_empty": m["num_empty"], "metrics_file": result["metrics_file"],
             "items": result["items"], "table": result["table"], "previews": result["previews"],
-            "input_keys": {"sdf": sdf.input_key, "deformation": dfm.input_key}}
+            "input_keys": input_keys}
 
 
 def _log_tensorboard(log_dir: Path, result: dict) -> None:

@@ -11,23 +11,22 @@ from fourd.data.datamodule import FourDDataModule
 from fourd.eval.metrics import chamfer_l1
 from fourd.io.preview import save_comparison
 from fourd.ops.mesh_sdf import interpolate_surface, sample_surface
-from fourd.pipeline.latents import ensure_latents, read_latents
-from fourd.systems.deformation import DeformationModule
-from fourd.systems.sdf import SDFModule
-from fourd.systems.stage1 import decode_latent, load_module
+from fourd.data.latents import read_latents
+from fourd.pipeline.commands import command_device
+from fourd.pipeline.latents import ensure_latents
+from fourd.pipeline.stage1 import Stage1
 
 
 def run(cfg, run_dir: Path) -> dict:
     c = cfg.command
     out = Path(c.out) if c.out else run_dir / "latents.npz"
     dm = FourDDataModule(cfg.dataset, seed=cfg.seed)
-    ensure_latents(out, c.sdf, c.deformation, dm, splits=list(c.splits), batch_size=c.batch_size)
+    stage1 = Stage1.from_checkpoints(c.sdf, c.deformation, device=command_device(cfg))
+    ensure_latents(out, stage1, dm, splits=list(c.splits), batch_size=c.batch_size)
     latents = read_latents(out)
     result = {"latents": str(out), "counts": {s: int(len(latents[f"{s}/names"])) for s in c.splits
                                                if f"{s}/names" in latents}, "decoded": []}
     if c.decode_items:
-        sdf = load_module(c.sdf, expected=SDFModule).net
-        dfm = load_module(c.deformation, expected=DeformationModule).net
         split = c.splits[0]
         names = list(latents[f"{split}/names"])
         ds = dm.dataset(split)
@@ -36,9 +35,9 @@ def run(cfg, run_dir: Path) -> dict:
         for i in range(min(c.decode_items, len(names))):
             gt = ds.get_mesh(ds.names.index(names[i]))
             times = torch.linspace(0, 1, gt.num_frames)
-            dec = decode_latent(sdf, dfm, torch.as_tensor(latents[f"{split}/shape"][i]),
-                                torch.as_tensor(latents[f"{split}/motion"][i]), times, resolution=c.resolution)
-            seq = dec["sequence"]
+            seq = stage1.decode(torch.as_tensor(latents[f"{split}/shape"][i], device=stage1.device),
+                                torch.as_tensor(latents[f"{split}/motion"][i], device=stage1.device), times,
+                                resolution=c.resolution)
             errs = []
             for t in range(gt.num_frames):
                 a = interpolate_surface(seq.vertices[t].astype(np.float64), seq.faces, *sample_surface(seq.vertices[t], seq.faces, 5000, rng))

@@ -8,8 +8,8 @@ from omegaconf import OmegaConf
 
 from fourd.data.datamodule import FourDDataModule
 from fourd.eval.generation import evaluate_generation
+from fourd.pipeline.commands import command_device
 from fourd.systems.diffusion import LatentDiffusionModule
-from fourd.systems.stage1 import load_module
 
 REFERENCE_DATASETS = ("checkpoint", "config")
 
@@ -18,12 +18,8 @@ def run(cfg, run_dir: Path) -> dict:
     c = cfg.command
     if c.reference_dataset not in REFERENCE_DATASETS:
         raise ValueError(f"command.reference_dataset must be one of {REFERENCE_DATASETS}, got {c.reference_dataset!r}")
-    device = c.device
-    if device is None:
-        import torch
-
-        device = "cuda" if torch.cuda.is_available() else "cpu"
-    module = load_module(c.checkpoint, expected=LatentDiffusionModule, device=device)
+    device = command_device(cfg)
+    module = LatentDiffusionModule.load_from_checkpoint(c.checkpoint, map_location=device)
     if c.reference_dataset == "checkpoint":
         dataset = (module.fourd_config or {}).get("dataset")
         if dataset is None:

@@ -25,11 +25,10 @@ import torch
 
 from fourd.data.formats import FormatError, MeshSequence
 from fourd.io.export import MESH_EXTENSIONS, load_mesh
-from fourd.pipeline.commands.sample import append_jsonl, command_dataset, resolve_device, write_item
+from fourd.pipeline.commands import command_device
+from fourd.pipeline.commands.sample import append_jsonl, command_dataset, write_item
 from fourd.pipeline.retarget import retarget
-from fourd.systems.deformation import DeformationModule
-from fourd.systems.sdf import SDFModule
-from fourd.systems.stage1 import load_module
+from fourd.pipeline.stage1 import Stage1
 
 
 def _read_npz_sequence(path: Path) -> MeshSequence:
@@ -98,14 +97,12 @@ def _resolve(spec: str, c, items: _Items, *,
 
 def run(cfg, run_dir: Path) -> dict:
     c = cfg.command
-    device = resolve_device(c.device)
-    dfm_module = load_module(c.deformation, expected=DeformationModule, device=device, prefer=c.prefer)
-    sdf_net = load_module(c.sdf, expected=SDFModule, device=device, prefer=c.prefer).net if c.sdf else None
+    stage1 = Stage1.from_checkpoints(c.sdf or None, c.deformation, device=command_device(cfg), prefer=c.prefer)
+    trained_on = stage1.sources["deformation"].get("dataset") or {}
     motion_frames = c.motion_frames
     if motion_frames is None:  # encode motions with as many frames as the deformation net was trained on
-        pre = (dfm_module.fourd_config.get("dataset") or {}).get("preprocess") or {}
-        motion_frames = pre.get("num_frames")
-    items = _Items(cfg, dfm_module.fourd_config)
+        motion_frames = (trained_on.get("preprocess") or {}).get("num_frames")
+    items = _Items(cfg, {"dataset": trained_on} if trained_on else None)
     m_label, _, m_seq, m_latent = _resolve(c.motion, c, items, allow_mesh=False)
     shapes = list(c.shape) if not isinstance(c.shape, str) else [c.shape]
     if not shapes:
@@ -115,7 +112,7 @@ def run(cfg, run_dir: Path) -> dict:
     for spec in shapes:
         s_label, source, s_seq, _ = _resolve(spec, c, items, allow_mesh=True)
         name = f"{s_label}__{m_label}"
-        result = retarget(sdf_net, dfm_module.net, shape_source=source,
+        result = retarget(stage1, shape_source=source,
                           motion_source=m_latent if m_latent is not None else m_seq,
                           num_frames=c.num_frames if c.num_frames is not None else m_seq.num_frames,
                           resolution=int(c.resolution), normalize=c.normalize, box_size=float(c.box_size),
@@ -126,5 +123,6 @@ def run(cfg, run_dir: Path) -> dict:
                "motion_from_latent": m_latent is not None, "files": write_item(run_dir, name, result, rows, c)}
         append_jsonl(run_dir / "retarget.jsonl", rec)
         records.append(rec)
-    return {"sdf": c.sdf, "deformation": dfm_module.checkpoint_path, "motion": str(c.motion), "results": records}
+    return {"sdf": (stage1.sources.get("sdf") or {}).get("path"), "deformation": stage1.sources["deformation"]["path"],
+            "motion": str(c.motion), "results": records}
 

@@ -31,20 +31,11 @@ from fourd.io.preview import save_comparison, save_gif
 from fourd.ops.mesh_sdf import interpolate_surface, sample_surface
 from fourd.pipeline.generate import generate
 from fourd.pipeline.retarget import normalise_mesh
+from fourd.pipeline.commands import command_device
 from fourd.systems.diffusion import LatentDiffusionModule
-from fourd.systems.stage1 import load_module
 
 
 # ------------------------------------------------------------------------------------------ shared with retarget
-def resolve_device(name: str) -> str:
-    """``"auto"``: CUDA when available, else CPU; otherwise the name as given."""
-    if name == "auto":
-        return "cuda" if torch.cuda.is_available() else "cpu"
-    if str(name).startswith("cuda") and not torch.cuda.is_available():
-        raise ValueError(f"command.device={name!r}, but CUDA is not available")
-    return str(name)
-
-
 def command_dataset(cfg, checkpoint_config: Optional[dict]):
     """The dataset config a command reads items from: ``cfg.dataset`` (``dataset_source: config``) or the one stored
     in the checkpoint (``dataset_source: checkpoint``)."""
@@ -127,9 +118,8 @@ def _conditions(cfg, module) -> List[Tuple[str, np.ndarray]]:
 # ------------------------------------------------------------------------------------------ command
 def run(cfg, run_dir: Path) -> dict:
     c = cfg.command
-    device = resolve_device(c.device)
-    module = load_module(c.checkpoint, expected=LatentDiffusionModule, device=device, prefer=c.prefer)
-    module.stage1_nets()  # load (and check) the stage-1 checkpoints before any sampling
+    module = LatentDiffusionModule.load_from_checkpoint(c.checkpoint, map_location=command_device(cfg),
+                                                        prefer=c.prefer)
     conditions = _conditions(cfg, module)
     sampler = {k: v for k, v in dict(c.sampler or {}).items() if v is not None}
     jobs: List[Tuple[Optional[str], Optional[np.ndarray]]] = (
