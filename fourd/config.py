@@ -15,6 +15,30 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
 
+class ConfigError(ValueError):
+    """A config value is out of range; ``key`` is its dotted name (``dataset.preprocess.num_frames``)."""
+
+    def __init__(self, key: str, value, problem: str):
+        self.key = key
+        super().__init__(f"{key}={value!r}: {problem}")
+
+
+def _check_choice(key: str, value, choices) -> None:
+    if value not in choices:
+        raise ConfigError(key, value, f"must be one of {', '.join(map(repr, choices))}")
+
+
+def _check_min(key: str, value, low, *, optional: bool = False) -> None:
+    if value is None and optional:
+        return
+    if value is None or isinstance(value, bool) or not value >= low:
+        raise ConfigError(key, value, f"must be >= {low}")
+
+
+#: signed axis names for ``up_axis`` / ``forward_axis``
+AXES = ("x", "y", "z", "-x", "-y", "-z", "+x", "+y", "+z")
+
+
 @dataclass
 class PreprocessConfig:
     """How raw sequences become cached training items (``fourd.data.preprocess``)."""
@@ -26,10 +50,16 @@ class PreprocessConfig:
     frame_sampling: str = "even"
     #: frames between consecutive frames of a window ("window" sampling)
     frame_step: int = 1
-    #: frames between the starts of consecutive windows ("window" sampling)
+    #: frames between the starts of consecutive windows ("window" sampling; Occupancy Flow / CaDeX use 1)
     window_stride: int = 17
+    #: first frame of the first window ("window" sampling; Occupancy Flow's offset_sequence)
+    window_offset: int = 0
     #: at most this many windows per sequence ("window" sampling); null = all
     max_windows: Optional[int] = None
+    #: the source's up axis and forward axis ("y", "-z", ...): they are rotated onto +y and +z (the synthetic set's
+    #: convention) before normalisation; part of the cache key
+    up_axis: str = "y"
+    forward_axis: str = "z"
     #: side of the sequence's bounding cube after normalisation; <= 1 keeps it inside [-0.5, 0.5]^3
     box_size: float = 0.9
     #: vertices sampled per item (same indices in every frame) for the correspondence loss
@@ -49,10 +79,31 @@ class PreprocessConfig:
     num_occupancy_points: int = 100_000
     seed: int = 0
 
+    def check(self, prefix: str = "dataset.preprocess") -> None:
+        """Raise `ConfigError` naming the first out-of-range key."""
+        _check_choice(f"{prefix}.frame_sampling", self.frame_sampling, ("even", "window"))
+        for key in ("num_frames", "frame_step", "window_stride", "num_vertices", "num_condition_points",
+                    "num_input_points", "num_occupancy_points"):
+            _check_min(f"{prefix}.{key}", getattr(self, key), 1)
+        for key in ("num_uniform", "num_surface", "window_offset"):
+            _check_min(f"{prefix}.{key}", getattr(self, key), 0)
+        if self.num_uniform + self.num_surface * len(self.surface_noise_std) < 1:
+            raise ConfigError(f"{prefix}.num_uniform", self.num_uniform, "there must be at least one SDF sample")
+        _check_min(f"{prefix}.max_windows", self.max_windows, 1, optional=True)
+        if not self.box_size > 0:
+            raise ConfigError(f"{prefix}.box_size", self.box_size, "must be > 0")
+        for i, std in enumerate(self.surface_noise_std):
+            _check_min(f"{prefix}.surface_noise_std[{i}]", std, 0)
+        _check_min(f"{prefix}.input_noise_std", self.input_noise_std, 0)
+        _check_choice(f"{prefix}.up_axis", self.up_axis, AXES)
+        _check_choice(f"{prefix}.forward_axis", self.forward_axis, AXES)
+        if self.up_axis[-1] == self.forward_axis[-1]:
+            raise ConfigError(f"{prefix}.forward_axis", self.forward_axis, f"must differ from up_axis={self.up_axis!r}")
+
 
 @dataclass
 class SplitConfig:
-    """Seeded train/val/test split, written beside the cache and reused."""
+    """Seeded train/val/test split, written beside the cache and reused; or the split lists of a protocol."""
 
     train: float = 0.8
     val: float = 0.05
@@ -60,6 +111,22 @@ class SplitConfig:
     seed: int = 0
     #: "sequence": each sequence lands in one split; "identity": all motions of one identity do
     group_by: str = "sequence"
+    #: a folder holding split lists (Occupancy Flow / CaDeX: train.lst, val.lst, test.lst, one sequence name such
+    #: as 50002_chicken_wings, or one subject, per line); null = the seeded split
+    lists: Optional[str] = None
+    #: the list file of each split inside ``lists`` (e.g. test: test_new_individual.lst)
+    list_files: Dict[str, str] = field(default_factory=lambda: {"train": "train.lst", "val": "val.lst", "test": "test.lst"})
+
+    def check(self, prefix: str = "dataset.split") -> None:
+        for key in ("train", "val", "test"):
+            _check_min(f"{prefix}.{key}", getattr(self, key), 0)
+        total = self.train + self.val + self.test
+        if abs(total - 1.0) > 1e-6:
+            raise ConfigError(f"{prefix}.train", self.train, f"split fractions must sum to 1, got "
+                                                             f"{self.train}/{self.val}/{self.test}")
+        _check_choice(f"{prefix}.group_by", self.group_by, ("sequence", "identity"))
+        if set(self.list_files) != {"train", "val", "test"}:
+            raise ConfigError(f"{prefix}.list_files", dict(self.list_files), "needs exactly train, val and test")
 
 
 @dataclass
@@ -75,12 +142,26 @@ class GenerateConfig:
     overrides: Dict[str, Any] = field(default_factory=dict)
 
 
+#: dataset.format -> the layout under data_dir it reads (said in errors and the README)
+DATASET_LAYOUTS = {
+    "anime": "<data_dir>/<subset>/<id>_<action>/<id>_<action>.anime (DeformingThings4D; subsets such as animals/, "
+             "humanoids/; every *.anime below data_dir when dataset.subsets is null)",
+    "dfaust": "<data_dir>/**/*.hdf5 (D-FAUST registrations: datasets '<subject>_<motion>' (N, 3, T) and 'faces' (F, 3))",
+    "npz": "<data_dir>/**/<sequence>.npz with arrays vertices (T, N, 3) and faces (F, 3)",
+    "mesh_folder": "<data_dir>/**/<sequence>/<frame>.obj or .ply (one mesh per frame, one face list)",
+}
+
+
 @dataclass
 class DatasetConfig:
     name: str = MISSING
-    #: "anime" (DeformingThings4D: every **/*.anime under data_dir) or "dfaust" (every **/*.hdf5)
+    #: "anime" (DeformingThings4D), "dfaust" (registrations hdf5), "npz" (one <sequence>.npz with vertices (T, N, 3)
+    #: and faces (F, 3) each) or "mesh_folder" (<sequence>/<frame>.obj|.ply); see DATASET_LAYOUTS
     format: str = MISSING
     data_dir: str = MISSING
+    #: only these folders directly under data_dir (DeformingThings4D: [animals], the paper's set; add humanoids
+    #: explicitly); null = everything under data_dir
+    subsets: Optional[List[str]] = None
     #: cache root; items go to <cache_dir>/<hash of the preprocessing settings>/
     cache_dir: str = MISSING
     #: generate synthetic data when data_dir is empty (null: a missing dataset is an error)
@@ -91,12 +172,33 @@ class DatasetConfig:
     preprocess_workers: int = 1
     #: only the first N sequences (sorted by name); null = all
     max_sequences: Optional[int] = None
+    #: a source sequence whose decoded vertices (or declared hdf5 shape) exceed this is refused before reading
+    max_sequence_gib: float = 8.0
+    #: how a rerun checks finished cache items against their manifest: "hash" (size and sha256; catches bit
+    #: damage) or "size" (fast); the datamodule also checks each item's keys and shapes when it loads it
+    verify_cache: str = "hash"
     batch_size: int = 4
     num_workers: int = 0
     #: SDF samples drawn per item per step (random in training, fixed in val/test)
     sdf_points_per_item: int = 16_384
     #: occupancy points drawn per frame per item
     occupancy_points_per_item: int = 4096
+
+    def check(self, prefix: str = "dataset") -> None:
+        """Raise `ConfigError` naming the first out-of-range key (formats, sizes, preprocess and split keys)."""
+        _check_choice(f"{prefix}.format", self.format, tuple(DATASET_LAYOUTS))
+        for key in ("preprocess_workers", "batch_size", "sdf_points_per_item", "occupancy_points_per_item"):
+            _check_min(f"{prefix}.{key}", getattr(self, key), 1)
+        _check_min(f"{prefix}.num_workers", self.num_workers, 0)
+        _check_min(f"{prefix}.max_sequences", self.max_sequences, 1, optional=True)
+        if not self.max_sequence_gib > 0:
+            raise ConfigError(f"{prefix}.max_sequence_gib", self.max_sequence_gib, "must be > 0")
+        _check_choice(f"{prefix}.verify_cache", self.verify_cache, ("hash", "size"))
+        for s in self.subsets or []:
+            if not s or "/" in s or "\\" in s or s in (".", ".."):
+                raise ConfigError(f"{prefix}.subsets", list(self.subsets), f"{s!r} is not a folder name")
+        self.preprocess.check(f"{prefix}.preprocess")
+        self.split.check(f"{prefix}.split")
 
 
 @dataclass

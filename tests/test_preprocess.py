@@ -102,7 +102,7 @@ def test_crash_mid_write_keeps_finished_items(tmp_path, monkeypatch):
             with pp.atomic_path(path) as tmp:
                 tmp.write_bytes(b"half an npz")
                 raise KeyboardInterrupt
-        real_save(path, arrays)
+        return real_save(path, arrays)
 
     monkeypatch.setattr(pp, "save_item", flaky)
     with pytest.raises(KeyboardInterrupt):

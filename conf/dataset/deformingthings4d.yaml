@@ -1,14 +1,21 @@
-# DeformingThings4D animals: point data_dir at the folder that holds animals/<id>_<action>/<id>_<action>.anime
-# (e.g. `dataset.data_dir=/data/DeformingThings4D`). Paper preprocessing: 16 frames sampled evenly,
-# 4,096 vertices, 200,000 uniform + 2 x 100,000 near-surface SDF samples of frame 0, 2,048 condition points.
+# DeformingThings4D as downloaded: point data_dir at the folder that holds animals/ (and humanoids/), e.g.
+# `dataset.data_dir=/data/DeformingThings4D`; sequences are animals/<id>_<action>/<id>_<action>.anime.
+# Only animals/ by default (the paper's 1,772 sequences); `dataset.subsets=[animals,humanoids]` adds the humanoids
+# (a different split and test set). Paper preprocessing: 16 frames sampled evenly, 4,096 vertices,
+# 200,000 uniform + 2 x 100,000 near-surface SDF samples of frame 0, 2,048 condition points; 80/5/15 seeded split.
 name: deformingthings4d
 format: anime
 data_dir: ${oc.env:DT4D_ROOT,data/DeformingThings4D}
+subsets: [animals]
 cache_dir: ${dataset.data_dir}/../cache/deformingthings4d
 generate: null
 preprocess:
   num_frames: 16
   frame_sampling: even
+  # the source's axes, rotated onto +y up / +z forward (the synthetic set's); check the preview strip of
+  # `python -m fourd.data.preprocess` and set e.g. up_axis=z forward_axis=-y if the animals lie on their side
+  up_axis: y
+  forward_axis: z
   num_vertices: 4096
   num_uniform: 200000
   num_surface: 100000

@@ -1,7 +1,8 @@
 # D-FAUST registrations (registrations_m.hdf5 / registrations_f.hdf5: datasets '<subject>_<motion>' (6890, 3, T)
 # and 'faces'). Point data_dir at their folder. 4D completion as in Occupancy Flow / CaDeX: 17-frame windows,
 # 300 points per frame (the same surface points in every frame) with small Gaussian noise, 100,000 uniform
-# occupancy points per frame for IoU.
+# occupancy points per frame for IoU. Their split: `dataset.split.lists=/data/Humans/D-FAUST` (the folder with
+# train.lst / val.lst / test.lst); without it, a seeded split by subject. README "Data" lists the differences.
 name: dfaust
 format: dfaust
 data_dir: ${oc.env:DFAUST_ROOT,data/D-FAUST}
@@ -12,6 +13,9 @@ preprocess:
   frame_sampling: window
   frame_step: 1
   window_stride: 17
+  window_offset: 0
+  up_axis: y
+  forward_axis: z
   num_vertices: 4096
   num_uniform: 200000
   num_surface: 100000
@@ -21,6 +25,7 @@ preprocess:
   num_occupancy_points: 100000
 split:
   group_by: identity
+  lists: null
 preprocess_workers: 8
 batch_size: 4
 num_workers: 4

@@ -1,9 +1,11 @@
 # The embedded synthetic animals (DeformingThings4D layout: animals/<id>_<motion>/<id>_<motion>.anime).
 # Generated into data_dir on first use. Quickstart sizes, small enough for a CPU; the paper's preprocessing
-# sizes are in deformingthings4d.yaml (use `experiment=synthetic_paper_scale` for both at once).
+# sizes are in deformingthings4d.yaml: `dataset=deformingthings4d dataset.data_dir=<synthetic set>` trains on
+# the synthetic animals at paper scale (python -m fourd.data.synthetic --preset dt4d writes a paper-sized one).
 name: synthetic
 format: anime
 data_dir: data/synthetic
+subsets: [animals]
 cache_dir: data/cache/synthetic
 generate:
   preset: quickstart

@@ -36,6 +36,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset
 
+from fourd.config import PreprocessConfig
 from fourd.data.formats import MeshSequence
 from fourd.data.preprocess import as_dataset_config, cache_root, load_item, load_or_make_split, preprocess_dataset
 
@@ -45,8 +46,10 @@ SPLITS = ("train", "val", "test")
 class FourDDataset(Dataset):
     """Items of one split of a preprocessed cache (see the module docstring for the keys)."""
 
-    def __init__(self, items_dir, names: List[str], *, sdf_points: int, occupancy_points: int, train: bool, seed: int = 0):
+    def __init__(self, items_dir, names: List[str], *, sdf_points: int, occupancy_points: int, train: bool, seed: int = 0,
+                 preprocess: Optional[PreprocessConfig] = None):
         self.items_dir = Path(items_dir)
+        self.preprocess = preprocess  # when given, every loaded item is checked against its shapes
         self.names = list(names)
         self.sdf_points = sdf_points
         self.occupancy_points = occupancy_points
@@ -69,7 +72,7 @@ class FourDDataset(Dataset):
         return rng.choice(n, size=k, replace=n < k)
 
     def __getitem__(self, index: int) -> Dict[str, object]:
-        item = load_item(self.path(index))
+        item = load_item(self.path(index), check=self.preprocess)
         rng = self._rng(index)
         vi = item["vertex_indices"]
         sdf_p, sdf_v = item["sdf_points"], item["sdf_values"]  # (S, P, 3), (S, P)
@@ -93,12 +96,12 @@ class FourDDataset(Dataset):
 
     def get_mesh(self, index: int) -> MeshSequence:
         """The full normalised mesh sequence of item ``index`` (every vertex, the shared faces)."""
-        item = load_item(self.path(index), ["mesh_vertices", "faces"])
+        item = load_item(self.path(index), ["mesh_vertices", "faces"], check=self.preprocess)
         return MeshSequence(item["mesh_vertices"], item["faces"])
 
     def get_arrays(self, index: int) -> Dict[str, np.ndarray]:
         """Every cached array of item ``index``, unsubsampled."""
-        return load_item(self.path(index))
+        return load_item(self.path(index), check=self.preprocess)
 
 
 class LatentDataset(Dataset):
@@ -183,6 +186,7 @@ class FourDDataModule(L.LightningDataModule):
                 occupancy_points=self.cfg.occupancy_points_per_item,
                 train=part == "train",
                 seed=self.seed,
+                preprocess=self.cfg.preprocess,
             )
 
     def _setup_latents(self, root: Path) -> None:

@@ -4,19 +4,28 @@
   ``int32`` faces ``(nt, 3)``; ``float32`` offsets ``(nf - 1, nv, 3)``, absolute displacements from frame 0.
 * D-FAUST registrations hdf5: one dataset ``'<subject>_<motion>'`` of shape ``(N, 3, T)`` per sequence and one shared
   dataset ``'faces'`` of shape ``(F, 3)``.
+* a sequence ``.npz`` (custom data): ``vertices`` ``(T, N, 3)`` float and ``faces`` ``(F, 3)`` integer, no pickles.
+* a mesh folder (custom data): ``<sequence>/<frame>.obj`` or ``.ply``, one mesh per frame, every frame with the same
+  vertex count and face list; frames in natural order of their file names (``2.obj`` before ``10.obj``).
 
 Every malformed input raises `FormatError`, whose message names the file and what is wrong. Sizes are checked against
-the file before anything is allocated, so a header that claims 10^9 vertices fails at once. Writers go through a
-temporary file and ``os.replace``, so a crash never leaves a half-written file under the final name.
+the file before anything is allocated, so a header that claims 10^9 vertices fails at once, and every reader takes a
+``max_bytes`` cap on the decoded sequence. Only regular files are opened (a FIFO or device named ``*.anime`` is
+refused without blocking). hdf5 external storage, external links and virtual datasets are refused unless they point
+inside ``root``. Writers go through a temporary file and ``os.replace``, so a crash never leaves a half-written file
+under the final name, and the final file gets the usual ``0666 & ~umask`` mode.
 """
 
 from __future__ import annotations
 
 import os
+import re
+import stat
 import tempfile
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Dict, Iterable, List
+from typing import Dict, Iterable, List, Optional
 
 import numpy as np
 import trimesh
@@ -29,11 +38,17 @@ __all__ = [
     "read_dfaust",
     "write_dfaust",
     "list_dfaust",
+    "read_npz_sequence",
+    "write_npz_sequence",
+    "read_mesh_folder",
+    "write_mesh_folder",
     "atomic_path",
 ]
 
 _HEADER = np.dtype("<i4")
 _FLOAT = np.dtype("<f4")
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
+MESH_SUFFIXES = (".obj", ".ply")
 
 
 class FormatError(ValueError):
@@ -103,16 +118,78 @@ class atomic_path:
 
     def __exit__(self, exc_type, exc, tb):
         if exc_type is None:
+            if self.tmp.exists():  # mkstemp makes 0600; a finished file gets what open() would have given it
+                os.chmod(self.tmp, 0o666 & ~current_umask())
             os.replace(self.tmp, self.path)
         else:
             self.tmp.unlink(missing_ok=True)
         return False
 
 
-def _check_finite(path, name: str, array: np.ndarray) -> None:
+def current_umask() -> int:
+    """The process umask (read without changing it where /proc allows)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    except OSError:
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def open_regular(path, max_bytes: Optional[int] = None):
+    """Open ``path`` for reading in binary, refusing anything but a regular file without blocking on it (a FIFO
+    named ``x.anime`` would otherwise hang the reader), and files larger than ``max_bytes``."""
+    try:
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+    except OSError as exc:
+        raise FormatError(path, f"cannot read: {exc.strerror or exc}") from exc
+    info = os.fstat(fd)
+    if not stat.S_ISREG(info.st_mode):
+        os.close(fd)
+        raise FormatError(path, f"not a regular file ({file_kind(info.st_mode)})")
+    if max_bytes is not None and info.st_size > max_bytes:
+        os.close(fd)
+        raise FormatError(path, f"file has {info.st_size} bytes, more than the limit of {max_bytes} "
+                                "(dataset.max_sequence_gib)")
+    if hasattr(os, "O_NONBLOCK"):
+        os.set_blocking(fd, True)
+    return os.fdopen(fd, "rb")
+
+
+def file_kind(mode: int) -> str:
+    for test, kind in ((stat.S_ISFIFO, "a FIFO"), (stat.S_ISSOCK, "a socket"), (stat.S_ISCHR, "a character device"),
+                       (stat.S_ISBLK, "a block device"), (stat.S_ISDIR, "a directory")):
+        if test(mode):
+            return kind
+    return "not a regular file"
+
+
+def _check_size(path, what: str, num_bytes: int, max_bytes: Optional[int]) -> None:
+    if max_bytes is not None and num_bytes > max_bytes:
+        raise FormatError(path, f"{what} would decode to {num_bytes / 2**30:.1f} GiB, more than the limit of "
+                                f"{max_bytes / 2**30:.1f} GiB (dataset.max_sequence_gib)")
+
+
+def _check_finite(path, name: str, array: np.ndarray, *, parts_finite: bool = False) -> None:
+    """NaN / inf coordinates are an error; when the inputs were finite (``parts_finite``) the cause is overflow."""
     if not np.isfinite(array).all():
         bad = int((~np.isfinite(array)).any(axis=-1).sum()) if array.ndim > 1 else int((~np.isfinite(array)).sum())
+        if parts_finite:
+            raise FormatError(path, f"{name} overflow float32 ({bad} vertices beyond +-{_FLOAT32_MAX:.3g})")
         raise FormatError(path, f"{name} contain NaN or infinite coordinates ({bad} vertices)")
+
+
+def _to_float32(path, name: str, array: np.ndarray) -> np.ndarray:
+    """``array`` as float32; finite values beyond float32's range are a `FormatError` saying they overflow."""
+    if array.dtype != np.float32 and array.size:
+        finite = np.isfinite(array)
+        if finite.all() and float(np.abs(array).max()) > _FLOAT32_MAX:
+            raise FormatError(path, f"{name} overflow float32 (largest |coordinate| {float(np.abs(array).max()):.3g} "
+                                    f"> {_FLOAT32_MAX:.3g})")
+    return np.ascontiguousarray(array, dtype=np.float32)
 
 
 def _check_faces(path, faces: np.ndarray, num_vertices: int) -> None:
@@ -124,12 +201,12 @@ def _check_faces(path, faces: np.ndarray, num_vertices: int) -> None:
 
 
 # ----------------------------------------------------------------------------------------------------------- .anime
-def read_anime(path) -> MeshSequence:
+def read_anime(path, *, max_bytes: Optional[int] = None) -> MeshSequence:
     """Read a DeformingThings4D ``.anime`` file into a `MeshSequence` of absolute vertex positions."""
     path = Path(path)
-    try:
-        size = path.stat().st_size
-        with open(path, "rb") as fh:
+    with open_regular(path) as fh:
+        try:
+            size = os.fstat(fh.fileno()).st_size
             header = fh.read(12)
             if len(header) < 12:
                 raise FormatError(path, f"truncated header: {len(header)} of 12 bytes")
@@ -144,16 +221,20 @@ def read_anime(path) -> MeshSequence:
                     f"header says {nf} frames, {nv} vertices, {nt} faces = {expected} bytes, but the file has "
                     f"{size} bytes" + (" (truncated)" if size < expected else " (trailing data)"),
                 )
+            _check_size(path, f"{nf} frames x {nv} vertices", nf * nv * 12, max_bytes)
             v0 = np.frombuffer(fh.read(nv * 12), dtype=_FLOAT).reshape(nv, 3)
             faces = np.frombuffer(fh.read(nt * 12), dtype=_HEADER).reshape(nt, 3).astype(np.int64)
             offsets = np.frombuffer(fh.read((nf - 1) * nv * 12), dtype=_FLOAT).reshape(nf - 1, nv, 3)
-    except OSError as exc:
-        raise FormatError(path, f"cannot read: {exc.strerror or exc}") from exc
+        except OSError as exc:
+            raise FormatError(path, f"cannot read: {exc.strerror or exc}") from exc
     _check_faces(path, faces, nv)
+    _check_finite(path, "frame-0 vertices", v0)
+    _check_finite(path, "vertex offsets", offsets)
     vertices = np.empty((nf, nv, 3), dtype=np.float32)
     vertices[0] = v0
-    vertices[1:] = v0[None] + offsets
-    _check_finite(path, "vertices", vertices)
+    with np.errstate(over="ignore"):
+        vertices[1:] = v0[None] + offsets
+    _check_finite(path, "vertices (frame 0 + offsets)", vertices, parts_finite=True)
     return MeshSequence(vertices, faces)
 
 
@@ -172,30 +253,91 @@ def write_anime(path, seq: MeshSequence) -> None:
 def _open_h5(path, mode="r"):
     import h5py
 
+    if mode == "r":
+        open_regular(path).close()  # never hand a FIFO or a device to HDF5
     try:
         return h5py.File(path, mode)
     except (OSError, ValueError) as exc:
         raise FormatError(path, f"not a readable hdf5 file ({exc})") from exc
 
 
+def _inside(target: Path, root: Path) -> bool:
+    target, root = Path(os.path.realpath(target)), Path(os.path.realpath(root))
+    return target == root or root in target.parents
+
+
+def _link_target(path: Path, h5, name: str, root: Path):
+    """The object ``name`` of an open file, after refusing external links that leave ``root``."""
+    import h5py
+
+    link = h5.get(name, getlink=True)
+    if link is None:
+        return None
+    if isinstance(link, h5py.ExternalLink):
+        target = Path(link.filename)
+        target = target if target.is_absolute() else path.parent / target
+        if not _inside(target, root):
+            raise FormatError(path, f"{name!r} is an external link to {link.filename!r}, outside {str(root)!r}")
+    try:
+        return h5[name]
+    except (KeyError, OSError) as exc:
+        raise FormatError(path, f"{name!r} cannot be opened ({exc})") from exc
+
+
+def _check_storage(path: Path, name: str, ds, root: Path, max_bytes: Optional[int]) -> None:
+    """Refuse, before reading: external raw storage or virtual sources outside ``root``, a decoded size over
+    ``max_bytes``, and declared data that the file does not hold (unwritten chunks, a short contiguous block)."""
+    n_bytes = int(np.prod(ds.shape, dtype=np.float64)) * 4
+    _check_size(path, f"dataset {name!r} of shape {ds.shape}", n_bytes, max_bytes)
+    if ds.external:
+        for file_name, _, _ in ds.external:
+            target = Path(os.fsdecode(file_name))
+            if target.is_absolute() or not _inside(path.parent / target, root) or not _inside(Path.cwd() / target, root):
+                raise FormatError(path, f"dataset {name!r} keeps its data in the external file {os.fsdecode(file_name)!r}, "
+                                        f"outside {str(root)!r}; refused")
+        return
+    if ds.is_virtual:
+        for source in ds.virtual_sources():
+            target = Path(source.file_name)
+            if source.file_name != "." and not _inside(target if target.is_absolute() else path.parent / target, root):
+                raise FormatError(path, f"dataset {name!r} is virtual, mapped from {source.file_name!r}, outside "
+                                        f"{str(root)!r}; refused")
+        return
+    if ds.chunks is not None:
+        expected = int(np.prod([-(-s // c) for s, c in zip(ds.shape, ds.chunks)], dtype=np.float64))
+        written = ds.id.get_num_chunks()
+        if written < expected:
+            raise FormatError(path, f"dataset {name!r} declares shape {ds.shape} ({expected} chunks) but only {written} "
+                                    "chunks are written; refused before reading")
+    elif ds.id.get_storage_size() < ds.size * ds.dtype.itemsize and ds.size:
+        raise FormatError(path, f"dataset {name!r} declares shape {ds.shape} but stores only "
+                                f"{ds.id.get_storage_size()} bytes; refused before reading")
+
+
 def list_dfaust(path) -> List[str]:
     """Sequence keys (``'<subject>_<motion>'``) in a D-FAUST registrations file, sorted."""
     with _open_h5(path) as h5:
-        if "faces" not in h5:
+        if h5.get("faces", getlink=True) is None:
             raise FormatError(path, "missing dataset 'faces'")
         return sorted(k for k in h5.keys() if k != "faces")
 
 
-def read_dfaust(path, key: str) -> MeshSequence:
-    """Read sequence ``key`` of a D-FAUST registrations hdf5 (dataset ``(N, 3, T)``, shared ``'faces'`` ``(F, 3)``)."""
+def read_dfaust(path, key: str, *, root=None, max_bytes: Optional[int] = None) -> MeshSequence:
+    """Read sequence ``key`` of a D-FAUST registrations hdf5 (dataset ``(N, 3, T)``, shared ``'faces'`` ``(F, 3)``).
+
+    ``root``: external links, external storage and virtual sources must stay inside it (default: the file's folder).
+    """
     import h5py
 
+    path = Path(path)
+    root = Path(root) if root is not None else path.parent
     with _open_h5(path) as h5:
-        if "faces" not in h5:
+        fds = _link_target(path, h5, "faces", root)
+        if fds is None:
             raise FormatError(path, "missing dataset 'faces'")
-        if key not in h5:
+        vds = _link_target(path, h5, key, root)
+        if vds is None:
             raise FormatError(path, f"missing dataset {key!r} (has {len(h5.keys()) - 1} sequences)")
-        fds, vds = h5["faces"], h5[key]
         if not isinstance(fds, h5py.Dataset) or not isinstance(vds, h5py.Dataset):
             raise FormatError(path, f"'faces' and {key!r} must be datasets, not groups")
         if fds.ndim != 2 or fds.shape[1] != 3 or fds.shape[0] == 0:
@@ -206,10 +348,16 @@ def read_dfaust(path, key: str) -> MeshSequence:
             raise FormatError(path, f"dataset 'faces' has dtype {fds.dtype}; expected integers")
         if vds.dtype.kind != "f":
             raise FormatError(path, f"dataset {key!r} has dtype {vds.dtype}; expected floats")
-        faces = fds[()].astype(np.int64)
-        vertices = np.ascontiguousarray(np.transpose(vds[()], (2, 0, 1)), dtype=np.float32)
+        _check_storage(path, "faces", fds, root, max_bytes)
+        _check_storage(path, key, vds, root, max_bytes)
+        try:
+            faces = fds[()].astype(np.int64)
+            raw = vds[()]
+        except OSError as exc:
+            raise FormatError(path, f"cannot read dataset {key!r} ({exc})") from exc
+    _check_finite(path, f"dataset {key!r}", raw.reshape(-1, 3) if raw.ndim else raw)
+    vertices = _to_float32(path, f"dataset {key!r}", np.transpose(raw, (2, 0, 1)))
     _check_faces(path, faces, vertices.shape[1])
-    _check_finite(path, f"dataset {key!r}", vertices)
     return MeshSequence(vertices, faces)
 
 
@@ -231,3 +379,156 @@ def write_dfaust(path, sequences: Dict[str, MeshSequence]) -> None:
             h5.create_dataset("faces", data=faces.astype(np.int32))
             for key, seq in items:
                 h5.create_dataset(key, data=np.transpose(seq.vertices, (1, 2, 0)).astype(np.float32))
+
+
+# ------------------------------------------------------------------------------------------------ sequence .npz
+def _npz_header(path: Path, zf: zipfile.ZipFile, name: str):
+    """(shape, dtype) of member ``name``.npy, read from its header alone."""
+    try:
+        with zf.open(f"{name}.npy") as fh:
+            version = np.lib.format.read_magic(fh)
+            read_header = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+            shape, _, dtype = read_header(fh)
+    except KeyError:
+        raise FormatError(path, f"missing array {name!r} (has {sorted(n[:-4] for n in zf.namelist())})") from None
+    except (ValueError, zipfile.BadZipFile, EOFError) as exc:
+        raise FormatError(path, f"array {name!r} has an unreadable header ({exc})") from exc
+    return shape, dtype
+
+
+def read_npz_sequence(path, *, max_bytes: Optional[int] = None) -> MeshSequence:
+    """Read a sequence ``.npz``: ``vertices`` (T, N, 3) float, ``faces`` (F, 3) integer (no pickles).
+
+    Shapes and dtypes are checked from the array headers before any data is read."""
+    path = Path(path)
+    with open_regular(path) as fh:
+        try:
+            with zipfile.ZipFile(fh) as zf:
+                vshape, vdtype = _npz_header(path, zf, "vertices")
+                fshape, fdtype = _npz_header(path, zf, "faces")
+                if len(vshape) != 3 or vshape[2] != 3 or min(vshape) == 0:
+                    raise FormatError(path, f"array 'vertices' has shape {vshape}; expected (T, N, 3) with T, N > 0")
+                if len(fshape) != 2 or fshape[1] != 3 or fshape[0] == 0:
+                    raise FormatError(path, f"array 'faces' has shape {fshape}; expected (F, 3) with F > 0")
+                if vdtype.kind != "f":
+                    raise FormatError(path, f"array 'vertices' has dtype {vdtype}; expected floats")
+                if fdtype.kind not in "iu":
+                    raise FormatError(path, f"array 'faces' has dtype {fdtype}; expected integers")
+                _check_size(path, f"array 'vertices' of shape {vshape}", int(np.prod(vshape, dtype=np.float64)) * 4,
+                            max_bytes)
+                _check_size(path, f"array 'faces' of shape {fshape}", int(np.prod(fshape, dtype=np.float64)) * 8,
+                            max_bytes)
+                arrays = {}
+                for name in ("vertices", "faces"):
+                    with zf.open(f"{name}.npy") as member:
+                        arrays[name] = np.lib.format.read_array(member, allow_pickle=False)
+        except FormatError:
+            raise
+        except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+            raise FormatError(path, f"not a readable .npz ({exc})") from exc
+    raw = arrays["vertices"]
+    _check_finite(path, "vertices", raw)
+    vertices = _to_float32(path, "vertices", raw)
+    faces = arrays["faces"].astype(np.int64)
+    _check_faces(path, faces, vertices.shape[1])
+    return MeshSequence(vertices, faces)
+
+
+def write_npz_sequence(path, seq: MeshSequence) -> None:
+    """Write ``seq`` as a sequence ``.npz`` (``vertices`` (T, N, 3) float32, ``faces`` (F, 3) int64), atomically."""
+    with atomic_path(path, suffix=".npz") as tmp, open(tmp, "wb") as fh:
+        np.savez(fh, vertices=seq.vertices.astype(np.float32), faces=seq.faces.astype(np.int64))
+
+
+# ------------------------------------------------------------------------------------------------- mesh folders
+def _natural_key(path: Path):
+    return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", path.stem)]
+
+
+def mesh_frames(folder) -> List[Path]:
+    """The frame files of a mesh folder (``*.obj`` or ``*.ply`` directly inside it), in natural order."""
+    return sorted((p for p in Path(folder).iterdir() if p.suffix.lower() in MESH_SUFFIXES), key=_natural_key)
+
+
+def _parse_obj(path: Path, data: bytes):
+    """Vertices (N, 3) float64 and triangles (F, 3) of an OBJ (``v`` and ``f`` lines; polygons fanned)."""
+    verts, faces = [], []
+    for number, line in enumerate(data.decode("utf-8", errors="replace").splitlines(), 1):
+        parts = line.split()
+        if not parts:
+            continue
+        try:
+            if parts[0] == "v":
+                verts.append([float(x) for x in parts[1:4]])
+                if len(verts[-1]) != 3:
+                    raise ValueError("a vertex needs 3 coordinates")
+            elif parts[0] == "f":
+                idx = [int(p.split("/")[0]) for p in parts[1:]]
+                if len(idx) < 3:
+                    raise ValueError("a face needs 3 or more vertices")
+                idx = [i - 1 if i > 0 else len(verts) + i for i in idx]
+                faces.extend([idx[0], idx[k], idx[k + 1]] for k in range(1, len(idx) - 1))
+        except ValueError as exc:
+            raise FormatError(path, f"line {number}: {exc} ({line.strip()[:60]!r})") from None
+    return np.array(verts, np.float64).reshape(-1, 3), np.array(faces, np.int64).reshape(-1, 3)
+
+
+def _read_frame(path: Path, max_bytes: Optional[int]):
+    with open_regular(path, max_bytes) as fh:
+        data = fh.read()
+    if path.suffix.lower() == ".obj":
+        return _parse_obj(path, data)
+    import io
+
+    try:
+        mesh = trimesh.load(io.BytesIO(data), file_type="ply", process=False, force="mesh")
+    except Exception as exc:  # trimesh raises many kinds on a malformed PLY
+        raise FormatError(path, f"not a readable PLY ({type(exc).__name__}: {exc})") from exc
+    return np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64)
+
+
+def read_mesh_folder(folder, *, max_bytes: Optional[int] = None) -> MeshSequence:
+    """Read a folder of per-frame meshes (``<frame>.obj`` / ``.ply``, natural order) sharing one face list."""
+    folder = Path(folder)
+    frames = mesh_frames(folder) if folder.is_dir() else []
+    if not frames:
+        raise FormatError(folder, "no .obj or .ply frames in this folder")
+    suffixes = {p.suffix.lower() for p in frames}
+    if len(suffixes) > 1:
+        raise FormatError(folder, f"mixes frame formats {sorted(suffixes)}; use one")
+    verts, faces = [], None
+    for frame in frames:
+        v, f = _read_frame(frame, max_bytes)
+        if len(v) == 0 or len(f) == 0:
+            raise FormatError(frame, f"has {len(v)} vertices and {len(f)} faces; a frame needs both")
+        if faces is None:
+            faces = f
+            _check_faces(frame, faces, len(v))
+        elif len(v) != len(verts[0]):
+            raise FormatError(frame, f"has {len(v)} vertices but {frames[0].name} has {len(verts[0])}; every frame "
+                                     "needs the same vertices (fixed topology)")
+        elif f.shape != faces.shape or not np.array_equal(f, faces):
+            raise FormatError(frame, f"has a different face list from {frames[0].name}; every frame needs the same one")
+        verts.append(v)
+        _check_size(folder, f"{len(verts)} frames x {len(v)} vertices", len(verts) * len(v) * 12, max_bytes)
+    raw = np.stack(verts)
+    _check_finite(folder, "vertices", raw)
+    return MeshSequence(_to_float32(folder, "vertices", raw), faces)
+
+
+def write_mesh_folder(folder, seq: MeshSequence, *, file_type: str = "obj") -> List[Path]:
+    """Write ``seq`` as ``<folder>/<t:04d>.<file_type>`` (obj or ply), one mesh per frame, each atomically."""
+    if f".{file_type}" not in MESH_SUFFIXES:
+        raise ValueError(f"write_mesh_folder: file_type must be 'obj' or 'ply', got {file_type!r}")
+    paths = []
+    for t in range(seq.num_frames):
+        path = Path(folder) / f"{t:04d}.{file_type}"
+        with atomic_path(path, suffix=f".{file_type}") as tmp:
+            if file_type == "obj":
+                lines = [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in seq.vertices[t].tolist()]
+                lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in seq.faces.tolist()]
+                tmp.write_text("\n".join(lines) + "\n")
+            else:
+                tmp.write_bytes(trimesh.exchange.ply.export_ply(seq.frame(t), encoding="binary"))
+        paths.append(path)
+    return paths

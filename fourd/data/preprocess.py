@@ -1,8 +1,10 @@
-"""Preprocessing: raw sequences (``.anime`` / D-FAUST hdf5) -> one cached ``.npz`` per training item.
+"""Preprocessing: raw sequences (``.anime``, D-FAUST hdf5, sequence ``.npz``, mesh folders) -> one cached ``.npz`` per
+training item.
 
 An item is a whole sequence with ``num_frames`` frames sampled evenly over it (DeformingThings4D), or one window of
-``num_frames`` consecutive frames (D-FAUST completion; item name ``<sequence>__<start:05d>``). Each item holds, all in
-the sequence's normalised frame (one centre and scale for all frames, largest side -> ``box_size``):
+``num_frames`` consecutive frames (D-FAUST completion; item name ``<sequence>__<start:05d>``). Each sequence is first
+rotated so that its ``up_axis`` / ``forward_axis`` become +y / +z, then normalised. Each item holds, all in the
+sequence's normalised frame (one rotation, centre and scale for all frames, largest side -> ``box_size``):
 
 =====================  ==================  ===========================================================================
 key                    shape / dtype       meaning
@@ -18,24 +20,34 @@ key                    shape / dtype       meaning
 ``occupancy``          (T, Q) bool         inside (generalised winding number > 0.5)
 ``frame_indices``      (T,) int64          frames of the source sequence
 ``times``              (T,) float32        frame times in [0, 1] within the item
-``center``, ``scale``  (3,), ()            normalised = (raw - center) * scale
+``rotation``           (3, 3) float32      the axis rotation applied to the raw coordinates
+``center``, ``scale``  (3,), ()            normalised = (raw @ rotation.T - center) * scale
 =====================  ==================  ===========================================================================
 
 The cache lives in ``<cache_dir>/<hash of the settings>/``: ``items/*.npz`` (each written to a temporary file and
-renamed), one ``items/<sequence>.json`` manifest per finished sequence, ``settings.json``, ``report.json`` (bad
-inputs with reasons) and ``index.json``. A rerun skips finished sequences; a killed run loses at most the sequences in
-flight. The train/val/test split is ``<cache_dir>/split.json``, made once and reused.
+renamed), one ``items/<sequence>.json`` manifest per finished sequence (its items with their size and sha256),
+``settings.json``, ``report.json`` (bad inputs with reasons, damaged items rebuilt) and ``index.json``. A rerun
+checks each finished item against its manifest (``dataset.verify_cache``), rebuilds damaged ones and skips the rest;
+a killed run loses at most the sequences in flight. One run at a time holds ``<cache>/.lock``; a second run on the same
+cache waits for it instead of deleting its temporary files. The train/val/test split is ``<cache_dir>/split.json``,
+made once and reused; sequences found later (added, or fixed after being skipped) join it without moving any sequence
+already assigned. ``dataset.split.lists`` reads a protocol's split lists instead (D-FAUST: Occupancy Flow / CaDeX).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import hashlib
+import io
 import json
 import logging
 import multiprocessing as mp
+import os
+import stat
+import sys
 import time
 import zlib
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Dict, List, Optional, Sequence, Tuple
@@ -43,13 +55,24 @@ from typing import Dict, List, Optional, Sequence, Tuple
 import numpy as np
 from omegaconf import OmegaConf
 
-from fourd.config import DatasetConfig, PreprocessConfig, SplitConfig
-from fourd.data.formats import FormatError, MeshSequence, atomic_path, list_dfaust, read_anime, read_dfaust
+from fourd.config import DATASET_LAYOUTS, ConfigError, DatasetConfig, PreprocessConfig, SplitConfig
+from fourd.data.formats import (
+    MESH_SUFFIXES,
+    FormatError,
+    MeshSequence,
+    atomic_path,
+    file_kind,
+    list_dfaust,
+    read_anime,
+    read_dfaust,
+    read_mesh_folder,
+    read_npz_sequence,
+)
 from fourd.ops.mesh_sdf import interpolate_surface, mesh_signed_distance, sample_surface, winding_number
 
 log = logging.getLogger(__name__)
 
-CACHE_VERSION = 1
+CACHE_VERSION = 2
 ITEM_KEYS = (
     "mesh_vertices",
     "faces",
@@ -62,57 +85,112 @@ ITEM_KEYS = (
     "occupancy",
     "frame_indices",
     "times",
+    "rotation",
     "center",
     "scale",
 )
 
 
+class NoUsableDataError(ValueError):
+    """Every sequence found was skipped; ``report`` is the path of the report that lists why."""
+
+
 @dataclass(frozen=True)
 class SequenceRef:
-    """One raw sequence: ``key`` is the hdf5 dataset for D-FAUST files, None for ``.anime``."""
+    """One raw sequence of ``fmt``: ``key`` is the hdf5 dataset for D-FAUST files, None otherwise."""
 
     name: str
     path: str
     key: Optional[str] = None
+    fmt: str = "anime"
 
     @property
     def identity(self) -> str:
         # DeformingThings4D "<identity>_<action>", D-FAUST "<subject>_<motion>"
         return self.name.split("_", 1)[0]
 
-    def load(self) -> MeshSequence:
-        return read_dfaust(self.path, self.key) if self.key is not None else read_anime(self.path)
+    def load(self, root=None, max_bytes: Optional[int] = None) -> MeshSequence:
+        if self.fmt == "dfaust":
+            return read_dfaust(self.path, self.key, root=root, max_bytes=max_bytes)
+        reader = {"anime": read_anime, "npz": read_npz_sequence, "mesh_folder": read_mesh_folder}[self.fmt]
+        return reader(self.path, max_bytes=max_bytes)
 
 
 def as_dataset_config(cfg) -> DatasetConfig:
-    """A `DatasetConfig` from a dataclass, a DictConfig or a plain dict; unknown keys are an error naming them."""
-    if isinstance(cfg, DatasetConfig):
-        return cfg
-    if OmegaConf.is_config(cfg):  # resolve interpolations such as ${dataset.data_dir} while the root is attached
-        cfg = OmegaConf.to_container(cfg, resolve=True)
-    return OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(DatasetConfig), cfg))
+    """A checked `DatasetConfig` from a dataclass, a DictConfig or a plain dict; unknown keys are an error naming
+    them, out-of-range values a `fourd.config.ConfigError` naming the key."""
+    if not isinstance(cfg, DatasetConfig):
+        if OmegaConf.is_config(cfg):  # resolve interpolations such as ${dataset.data_dir} while the root is attached
+            cfg = OmegaConf.to_container(cfg, resolve=True)
+        cfg = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(DatasetConfig), cfg))
+    cfg.check()
+    return cfg
+
+
+def max_bytes(ds: DatasetConfig) -> int:
+    return int(ds.max_sequence_gib * 2**30)
 
 
 # ------------------------------------------------------------------------------------------------------ discovery
-def discover_sequences(data_dir, fmt: str) -> Tuple[List[SequenceRef], List[dict]]:
-    """All sequences under ``data_dir``, sorted by name, and the unreadable files as report entries."""
-    root = Path(data_dir)
+_PATTERNS = {"anime": ("*.anime",), "dfaust": ("*.hdf5",), "npz": ("*.npz",), "mesh_folder": tuple(f"*{s}" for s in MESH_SUFFIXES)}
+
+
+def _search_roots(ds: DatasetConfig) -> List[Path]:
+    root = Path(ds.data_dir)
+    return [root / s for s in ds.subsets] if ds.subsets else [root]
+
+
+def _candidates(ds: DatasetConfig) -> List[Path]:
+    """Files under the searched folders matching the format's patterns, outside the cache, sorted."""
+    cache = Path(os.path.realpath(ds.cache_dir))
+    found = set()
+    for root in _search_roots(ds):
+        if root.is_dir():
+            for pattern in _PATTERNS[ds.format]:
+                found.update(root.rglob(pattern))
+                found.update(root.rglob(pattern.upper()))
+    return sorted(p for p in found if cache != Path(os.path.realpath(p)) and cache not in Path(os.path.realpath(p)).parents)
+
+
+def layout_error(ds: DatasetConfig, problem: str) -> FileNotFoundError:
+    where = f" (looked in {', '.join(f'{s}/' for s in ds.subsets)})" if ds.subsets else ""
+    return FileNotFoundError(
+        f"dataset.data_dir {ds.data_dir!r} {problem}{where} for dataset {ds.name!r} (format {ds.format!r}); "
+        f"expected {DATASET_LAYOUTS[ds.format]}. Point dataset.data_dir at the data"
+        + ("; if data_dir is already one subset's folder, set dataset.subsets=null" if ds.subsets else "")
+    )
+
+
+def discover_sequences(ds: DatasetConfig) -> Tuple[List[SequenceRef], List[dict]]:
+    """All sequences of dataset ``ds``, sorted by name, and the unusable files as report entries (never a hang:
+    FIFOs, sockets and devices are skipped by their file type)."""
+    root = Path(ds.data_dir)
     if not root.is_dir():
-        raise FileNotFoundError(f"dataset.data_dir {str(root)!r} does not exist")
+        raise layout_error(ds, "does not exist" if not root.exists() else "is not a folder")
     refs, bad = [], []
-    if fmt == "anime":
-        for path in sorted(root.rglob("*.anime")):
-            refs.append(SequenceRef(path.stem, str(path)))
-    elif fmt == "dfaust":
-        for path in sorted(root.rglob("*.hdf5")):
+    folders = {}
+    for path in _candidates(ds):
+        try:
+            mode = path.stat().st_mode
+        except OSError as exc:
+            bad.append({"sequence": path.stem, "path": str(path), "error": f"cannot stat: {exc.strerror or exc}"})
+            continue
+        if not stat.S_ISREG(mode):
+            if not (ds.format == "mesh_folder" and stat.S_ISDIR(mode)):
+                bad.append({"sequence": path.stem, "path": str(path), "error": f"not a regular file ({file_kind(mode)})"})
+            continue
+        if ds.format == "mesh_folder":
+            folders.setdefault(path.parent, None)
+        elif ds.format == "dfaust":
             try:
                 keys = list_dfaust(path)
             except FormatError as exc:
-                bad.append({"sequence": path.stem, "path": str(path), "reason": exc.problem})
+                bad.append({"sequence": path.stem, "path": str(path), "error": exc.problem})
                 continue
-            refs.extend(SequenceRef(k, str(path), k) for k in keys)
-    else:
-        raise ValueError(f"dataset.format must be 'anime' or 'dfaust', got {fmt!r}")
+            refs.extend(SequenceRef(k, str(path), k, "dfaust") for k in keys)
+        else:
+            refs.append(SequenceRef(path.name[: -len(path.suffix)], str(path), None, ds.format))
+    refs.extend(SequenceRef(folder.name, str(folder), None, "mesh_folder") for folder in folders)
     names = [r.name for r in refs]
     dupes = sorted({n for n in names if names.count(n) > 1})
     if dupes:
@@ -121,37 +199,46 @@ def discover_sequences(data_dir, fmt: str) -> Tuple[List[SequenceRef], List[dict
     return refs, bad
 
 
-def has_raw_data(data_dir, fmt: str) -> bool:
-    root = Path(data_dir)
-    pattern = "*.anime" if fmt == "anime" else "*.hdf5"
-    return root.is_dir() and any(root.rglob(pattern))
+def has_raw_data(ds: DatasetConfig) -> bool:
+    return bool(_candidates(ds))
 
 
 # ----------------------------------------------------------------------------------------------------------- items
 def frame_selections(num_source_frames: int, cfg: PreprocessConfig) -> List[Tuple[str, np.ndarray]]:
     """(item suffix, frame indices (T,)) for every item of a sequence with ``num_source_frames`` frames."""
-    if cfg.num_frames < 1:
-        raise ValueError(f"preprocess.num_frames must be >= 1, got {cfg.num_frames}")
+    cfg.check()
     if cfg.frame_sampling == "even":
         return [("", np.round(np.linspace(0, num_source_frames - 1, cfg.num_frames)).astype(np.int64))]
-    if cfg.frame_sampling == "window":
-        span = (cfg.num_frames - 1) * cfg.frame_step + 1
-        starts = list(range(0, num_source_frames - span + 1, cfg.window_stride))
-        if cfg.max_windows is not None:
-            starts = starts[: cfg.max_windows]
-        return [(f"__{s:05d}", s + cfg.frame_step * np.arange(cfg.num_frames)) for s in starts]
-    raise ValueError(f"preprocess.frame_sampling must be 'even' or 'window', got {cfg.frame_sampling!r}")
+    span = (cfg.num_frames - 1) * cfg.frame_step + 1
+    starts = list(range(cfg.window_offset, num_source_frames - span + 1, cfg.window_stride))
+    if cfg.max_windows is not None:
+        starts = starts[: cfg.max_windows]
+    return [(f"__{s:05d}", s + cfg.frame_step * np.arange(cfg.num_frames)) for s in starts]
+
+
+def axis_vector(axis: str) -> np.ndarray:
+    v = np.zeros(3)
+    v["xyz".index(axis[-1])] = -1.0 if axis.startswith("-") else 1.0
+    return v
+
+
+def axis_rotation(up_axis: str, forward_axis: str) -> np.ndarray:
+    """The rotation (3, 3) taking the source's ``up_axis`` to +y and ``forward_axis`` to +z (det +1)."""
+    up, forward = axis_vector(up_axis), axis_vector(forward_axis)
+    return np.stack([np.cross(up, forward), up, forward])
 
 
 def normalise(vertices: np.ndarray, box_size: float) -> Tuple[np.ndarray, np.ndarray, float]:
-    """One centre and scale for all frames (T, N, 3): bounding-box centre to 0, largest side to ``box_size``."""
-    lo, hi = vertices.reshape(-1, 3).min(0), vertices.reshape(-1, 3).max(0)
+    """One centre and scale for all frames (T, N, 3): bounding-box centre to 0, largest side to ``box_size``.
+    Computed in float64, so a sequence spanning more than float32's range still normalises."""
+    v = vertices.reshape(-1, 3).astype(np.float64)
+    lo, hi = v.min(0), v.max(0)
     center = (lo + hi) / 2
     extent = float((hi - lo).max())
-    if extent <= 0:
+    if not extent > 0:
         raise ValueError("sequence has zero extent")
     scale = box_size / extent
-    return ((vertices - center) * scale).astype(np.float32), center.astype(np.float32), float(scale)
+    return ((vertices.astype(np.float64) - center) * scale).astype(np.float32), center.astype(np.float32), float(scale)
 
 
 def sdf_samples(
@@ -177,7 +264,8 @@ def item_rng(seed: int, name: str) -> np.random.Generator:
 def build_item(seq: MeshSequence, frames: np.ndarray, name: str, cfg: PreprocessConfig) -> Dict[str, np.ndarray]:
     """Every cached array of one item (see the module docstring)."""
     rng = item_rng(cfg.seed, name)
-    verts, center, scale = normalise(seq.vertices[frames], cfg.box_size)
+    rotation = axis_rotation(cfg.up_axis, cfg.forward_axis)
+    verts, center, scale = normalise(seq.vertices[frames].astype(np.float64) @ rotation.T, cfg.box_size)
     faces = seq.faces
     T, N = verts.shape[:2]
     vertex_indices = rng.choice(N, size=cfg.num_vertices, replace=N < cfg.num_vertices).astype(np.int64)
@@ -207,23 +295,70 @@ def build_item(seq: MeshSequence, frames: np.ndarray, name: str, cfg: Preprocess
         "occupancy": occupancy,
         "frame_indices": frames.astype(np.int64),
         "times": np.linspace(0.0, 1.0, T, dtype=np.float32) if T > 1 else np.zeros(1, np.float32),
+        "rotation": rotation.astype(np.float32),
         "center": center,
         "scale": np.float32(scale),
     }
 
 
-def save_item(path: Path, arrays: Dict[str, np.ndarray]) -> None:
+def save_item(path: Path, arrays: Dict[str, np.ndarray]) -> dict:
+    """Write one item atomically; returns its manifest entry ``{"bytes", "sha256"}``."""
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    data = buf.getvalue()
     with atomic_path(path) as tmp, open(tmp, "wb") as fh:
-        np.savez(fh, **arrays)
+        fh.write(data)
+    return {"bytes": len(data), "sha256": hashlib.sha256(data).hexdigest()}
 
 
-def load_item(path, keys: Optional[Sequence[str]] = None) -> Dict[str, np.ndarray]:
-    """Arrays of one cached item (no pickles); a damaged file raises `FormatError` naming it."""
+def item_shapes(cfg: PreprocessConfig) -> Dict[str, tuple]:
+    """Expected shape of each item array; None is any size, "T" / "N" / "S" name the item's own sizes."""
+    P = cfg.num_uniform + cfg.num_surface * len(cfg.surface_noise_std)
+    return {
+        "mesh_vertices": ("T", "N", 3), "faces": (None, 3), "vertex_indices": (cfg.num_vertices,),
+        "sdf_points": ("S", P, 3), "sdf_values": ("S", P), "condition_points": (cfg.num_condition_points, 3),
+        "input_points": ("T", cfg.num_input_points, 3), "occupancy_points": ("T", cfg.num_occupancy_points, 3),
+        "occupancy": ("T", cfg.num_occupancy_points), "frame_indices": ("T",), "times": ("T",),
+        "rotation": (3, 3), "center": (3,), "scale": (),
+    }
+
+
+def check_item(path, arrays: Dict[str, np.ndarray], cfg: PreprocessConfig) -> None:
+    """Raise `FormatError` naming ``path`` when an array of the item has the wrong shape for ``cfg``."""
+    sizes = {"T": cfg.num_frames, "S": cfg.num_frames if cfg.sdf_all_frames else 1}
+    if "mesh_vertices" in arrays and arrays["mesh_vertices"].ndim == 3:
+        sizes["N"] = arrays["mesh_vertices"].shape[1]
+    for key, array in arrays.items():
+        want = item_shapes(cfg).get(key)
+        if want is None:
+            continue
+        want = tuple(sizes.get(d, d) if isinstance(d, str) else d for d in want)
+        if array.ndim != len(want) or any(w is not None and not isinstance(w, str) and a != w
+                                          for a, w in zip(array.shape, want)):
+            raise FormatError(path, f"damaged cache item: {key!r} has shape {array.shape}, expected "
+                                    f"{tuple('any' if w is None else w for w in want)}; rerun preprocessing to rebuild it")
+    if "faces" in arrays and "N" in sizes and arrays["faces"].size and arrays["faces"].max() >= sizes["N"]:
+        raise FormatError(path, "damaged cache item: face indices beyond the vertices; rerun preprocessing to rebuild it")
+
+
+def load_item(path, keys: Optional[Sequence[str]] = None, *, check: Optional[PreprocessConfig] = None
+              ) -> Dict[str, np.ndarray]:
+    """Arrays of one cached item (no pickles); a damaged file (truncated, bad CRC, a missing key, or with ``check``
+    a wrong shape) raises `FormatError` naming it."""
     try:
         with np.load(path, allow_pickle=False) as data:
-            return {k: data[k] for k in (keys or data.files)}
-    except (OSError, ValueError, KeyError, EOFError) as exc:
-        raise FormatError(path, f"damaged cache item ({exc}); delete it and rerun preprocessing") from exc
+            missing = [k for k in (keys or ITEM_KEYS) if k not in data.files]
+            if missing:
+                raise FormatError(path, f"damaged cache item: missing {missing}; rerun preprocessing to rebuild it")
+            arrays = {k: data[k] for k in (keys or data.files)}
+    except FormatError:
+        raise
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
+        raise FormatError(path, f"damaged cache item ({type(exc).__name__}: {exc}); rerun preprocessing to rebuild it"
+                          ) from exc
+    if check is not None:
+        check_item(path, arrays, check)
+    return arrays
 
 
 # ----------------------------------------------------------------------------------------------------------- cache
@@ -240,82 +375,159 @@ def _manifest(items_dir: Path, name: str) -> Path:
     return items_dir / f"{name}.json"
 
 
-def sequence_done(items_dir: Path, name: str) -> Optional[List[str]]:
-    """Item names of a finished sequence, or None when it still needs work."""
+def _file_sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 22), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def sequence_done(items_dir: Path, name: str, verify: str = "hash") -> Tuple[Optional[List[str]], List[str]]:
+    """(item names of a finished sequence or None when it needs work, the damaged items found and deleted).
+
+    Each item is checked against the size (and with ``verify="hash"`` the sha256) its manifest recorded."""
     path = _manifest(items_dir, name)
     if not path.exists():
-        return None
+        return None, []
     try:
-        items = json.loads(path.read_text())["items"]
-    except (ValueError, KeyError):
-        return None
-    return items if all((items_dir / f"{i}.npz").exists() for i in items) else None
+        manifest = json.loads(path.read_text())
+        items, files = manifest["items"], manifest["files"]
+    except (ValueError, KeyError, TypeError):
+        path.unlink(missing_ok=True)
+        return None, [path.name]
+    damaged = []
+    for item in items:
+        f = items_dir / f"{item}.npz"
+        expect = files.get(item, {})
+        try:
+            ok = f.stat().st_size == expect.get("bytes") and (verify != "hash" or _file_sha256(f) == expect.get("sha256"))
+        except OSError:
+            ok = False
+        if not ok:
+            damaged.append(f.name)
+            f.unlink(missing_ok=True)
+    if damaged:
+        path.unlink(missing_ok=True)
+        return None, damaged
+    return items, []
 
 
-def process_sequence(ref: SequenceRef, items_dir: Path, cfg: PreprocessConfig) -> dict:
+def process_sequence(ref: SequenceRef, items_dir: Path, ds: DatasetConfig) -> dict:
     """Preprocess one sequence into its items; returns ``{"sequence", "items"}`` or ``{"sequence", "error"}``."""
+    cfg = ds.preprocess
     try:
-        seq = ref.load()
+        seq = ref.load(root=ds.data_dir, max_bytes=max_bytes(ds))
         selections = frame_selections(seq.num_frames, cfg)
         if not selections:
-            span = (cfg.num_frames - 1) * cfg.frame_step + 1
+            span = (cfg.num_frames - 1) * cfg.frame_step + 1 + cfg.window_offset
             raise FormatError(ref.path, f"sequence {ref.name!r} has {seq.num_frames} frames, fewer than a window of {span}")
-        names = []
+        names, files = [], {}
         for suffix, frames in selections:
             item = ref.name + suffix
             path = items_dir / f"{item}.npz"
-            if not path.exists():
-                save_item(path, build_item(seq, frames, item, cfg))
+            files[item] = _reuse(path, cfg) or save_item(path, build_item(seq, frames, item, cfg))
             names.append(item)
         with atomic_path(_manifest(items_dir, ref.name)) as tmp:
-            tmp.write_text(json.dumps({"items": names, "path": ref.path, "key": ref.key, "frames": seq.num_frames}))
+            tmp.write_text(json.dumps({"items": names, "files": files, "path": ref.path, "key": ref.key,
+                                       "frames": seq.num_frames}))
         return {"sequence": ref.name, "identity": ref.identity, "items": names}
     except (FormatError, ValueError) as exc:
         reason = exc.problem if isinstance(exc, FormatError) else str(exc)
         return {"sequence": ref.name, "path": ref.path, "error": reason}
 
 
+def _reuse(path: Path, cfg: PreprocessConfig) -> Optional[dict]:
+    """The manifest entry of an item left by a run killed before its manifest, when it loads and checks cleanly."""
+    if not path.exists():
+        return None
+    try:
+        load_item(path, check=cfg)
+    except FormatError:
+        path.unlink(missing_ok=True)
+        return None
+    return {"bytes": path.stat().st_size, "sha256": _file_sha256(path)}
+
+
 def _worker(args):
     return process_sequence(*args)
+
+
+class _CacheLock:
+    """An exclusive ``flock`` on ``<root>/.lock`` for one preprocessing run; a second run waits for the first."""
+
+    def __init__(self, root: Path):
+        self.path = root / ".lock"
+
+    def __enter__(self):
+        import fcntl
+
+        self.fh = open(self.path, "a")
+        try:
+            fcntl.flock(self.fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            log.warning("another preprocessing run holds %s; waiting for it to finish", self.path)
+            fcntl.flock(self.fh, fcntl.LOCK_EX)
+        return self
+
+    def __exit__(self, *exc):
+        self.fh.close()  # releases the lock
+        return False
 
 
 def preprocess_dataset(ds, *, progress: bool = True) -> Path:
     """Make sure the cache of dataset config ``ds`` is complete; returns its folder.
 
-    Generates the synthetic data first when ``ds.generate`` is set and ``data_dir`` holds no data files.
+    Generates the synthetic data first when ``ds.generate`` is set and ``data_dir`` holds no data files. Raises
+    `NoUsableDataError` (after writing ``report.json``) when every sequence found had to be skipped.
     """
     ds = as_dataset_config(ds)
     ensure_raw_data(ds)
     root = cache_root(ds)
     items_dir = root / "items"
     items_dir.mkdir(parents=True, exist_ok=True)
-    for stale in items_dir.glob(".*.tmp"):  # left by a run that was killed while writing
-        stale.unlink(missing_ok=True)
+    with _CacheLock(root):
+        return _preprocess_locked(ds, root, items_dir, progress)
+
+
+def _preprocess_locked(ds: DatasetConfig, root: Path, items_dir: Path, progress: bool) -> Path:
+    for folder in (items_dir, root):  # temporary files left by a run that was killed while writing
+        for stale in folder.glob(".*.tmp"):
+            stale.unlink(missing_ok=True)
     settings = root / "settings.json"
     if not settings.exists():
         with atomic_path(settings) as tmp:
             tmp.write_text(json.dumps(settings_dict(ds), indent=2, sort_keys=True))
 
-    refs, bad = discover_sequences(ds.data_dir, ds.format)
+    refs, bad = discover_sequences(ds)
     if ds.max_sequences is not None:
         refs = refs[: ds.max_sequences]
     if not refs:
-        raise FileNotFoundError(f"no {ds.format} sequences found under dataset.data_dir {ds.data_dir!r}")
+        if bad:
+            _write_report(root, {"sequences": 0, "items": 0, "processed": 0, "already_done": 0, "bad": len(bad),
+                                 "rebuilt": 0, "seconds": 0.0}, bad, [])
+            raise NoUsableDataError(f"no usable sequence under dataset.data_dir {ds.data_dir!r}: all {len(bad)} "
+                                    f"candidates were skipped (first: {bad[0]['path']}: {bad[0]['error']}); see "
+                                    f"{root / 'report.json'}")
+        raise layout_error(ds, "holds no sequences")
 
-    results, todo = [], []
+    results, todo, rebuilt = [], [], []
     for ref in refs:
-        done = sequence_done(items_dir, ref.name)
+        done, damaged = sequence_done(items_dir, ref.name, ds.verify_cache)
+        rebuilt.extend(damaged)
         if done is None:
             todo.append(ref)
         else:
             results.append({"sequence": ref.name, "identity": ref.identity, "items": done})
+    for name in rebuilt:
+        log.warning("cache item %s is damaged (size or hash differs from its manifest); rebuilding it", items_dir / name)
     skipped = len(results)
 
     start = time.perf_counter()
     if todo:
         from tqdm import tqdm
 
-        jobs = [(ref, items_dir, ds.preprocess) for ref in todo]
+        jobs = [(ref, items_dir, ds) for ref in todo]
         bar = tqdm(total=len(jobs), desc=f"preprocess {ds.name}", unit="seq", disable=not progress)
         if ds.preprocess_workers > 1 and len(jobs) > 1:
             ctx = mp.get_context("spawn")
@@ -332,36 +544,43 @@ def preprocess_dataset(ds, *, progress: bool = True) -> Path:
 
     bad += [{k: r[k] for k in ("sequence", "path", "error")} for r in results if "error" in r]
     good = sorted((r for r in results if "error" not in r), key=lambda r: r["sequence"])
-    index = {
-        "sequences": [{"name": r["sequence"], "identity": r["identity"], "items": r["items"]} for r in good],
-    }
-    with atomic_path(root / "index.json") as tmp:
-        tmp.write_text(json.dumps(index, indent=1))
     summary = {
         "sequences": len(good),
         "items": sum(len(r["items"]) for r in good),
         "processed": len(todo) - sum("error" in r for r in results),
         "already_done": skipped,
         "bad": len(bad),
+        "rebuilt": len(rebuilt),
         "seconds": round(seconds, 2),
     }
-    with atomic_path(root / "report.json") as tmp:
-        tmp.write_text(json.dumps({"summary": summary, "bad": bad}, indent=1))
+    _write_report(root, summary, bad, rebuilt)
     log.info("preprocess %s: %s (cache %s)", ds.name, summary, root)
     for b in bad:
-        log.warning("skipped %s (%s): %s", b["sequence"], b["path"], b.get("error", b.get("reason")))
+        log.warning("skipped %s (%s): %s", b["sequence"], b["path"], b["error"])
+    if not good:
+        (root / "index.json").unlink(missing_ok=True)
+        raise NoUsableDataError(f"no usable sequence under dataset.data_dir {ds.data_dir!r}: all {len(bad)} were "
+                                f"skipped (first: {bad[0]['path']}: {bad[0]['error']}); see {root / 'report.json'}")
+    index = {
+        "sequences": [{"name": r["sequence"], "identity": r["identity"], "items": r["items"]} for r in good],
+    }
+    with atomic_path(root / "index.json") as tmp:
+        tmp.write_text(json.dumps(index, indent=1))
     return root
+
+
+def _write_report(root: Path, summary: dict, bad: List[dict], rebuilt: List[str]) -> None:
+    with atomic_path(root / "report.json") as tmp:
+        tmp.write_text(json.dumps({"summary": summary, "bad": bad, "rebuilt": rebuilt}, indent=1))
 
 
 def ensure_raw_data(ds: DatasetConfig) -> None:
     """Generate the synthetic dataset into ``ds.data_dir`` when configured and no data files are there yet."""
-    if has_raw_data(ds.data_dir, ds.format):
+    if has_raw_data(ds):
         return
     if ds.generate is None:
-        raise FileNotFoundError(
-            f"dataset.data_dir {ds.data_dir!r} holds no {'.anime' if ds.format == 'anime' else '.hdf5'} files "
-            f"(dataset {ds.name!r}); point dataset.data_dir at the data"
-        )
+        root = Path(ds.data_dir)
+        raise layout_error(ds, "does not exist" if not root.exists() else "holds no sequences")
     from fourd.data.synthetic import SyntheticConfig, generate_dataset
 
     gen = ds.generate
@@ -373,9 +592,7 @@ def ensure_raw_data(ds: DatasetConfig) -> None:
 # ----------------------------------------------------------------------------------------------------------- split
 def make_split(groups: Sequence[str], cfg: SplitConfig) -> Dict[str, List[str]]:
     """Seeded split of group names into train/val/test by the configured fractions (each non-empty when possible)."""
-    total = cfg.train + cfg.val + cfg.test
-    if abs(total - 1.0) > 1e-6 or min(cfg.train, cfg.val, cfg.test) < 0:
-        raise ValueError(f"split fractions must be >= 0 and sum to 1, got {cfg.train}/{cfg.val}/{cfg.test}")
+    cfg.check()
     groups = sorted(set(groups))
     order = np.random.default_rng(cfg.seed).permutation(len(groups))
     n = len(groups)
@@ -393,16 +610,68 @@ def make_split(groups: Sequence[str], cfg: SplitConfig) -> Dict[str, List[str]]:
     }
 
 
+def assign_group(group: str, cfg: SplitConfig) -> str:
+    """The split of a group that joins after the split was made: a seeded hash of its name, uniform in [0, 1),
+    against the fractions; it depends on nothing else, so existing assignments never move."""
+    u = int(hashlib.sha256(f"{cfg.seed}/{group}".encode()).hexdigest()[:13], 16) / 16**13
+    return "train" if u < cfg.train else "val" if u < cfg.train + cfg.val else "test"
+
+
+def _split_settings(cfg: SplitConfig) -> dict:
+    return {k: getattr(cfg, k) for k in ("train", "val", "test", "seed", "group_by")}
+
+
+def read_split_lists(cfg: SplitConfig) -> Dict[str, List[str]]:
+    """``{split: [names]}`` from the list files in ``cfg.lists`` (one name per line, ``#`` comments)."""
+    folder = Path(cfg.lists)
+    out = {}
+    for part in ("train", "val", "test"):
+        path = folder / cfg.list_files[part]
+        if not path.is_file():
+            raise ConfigError("dataset.split.lists", cfg.lists, f"has no {cfg.list_files[part]} ({path} is missing)")
+        lines = (line.split("#", 1)[0].strip() for line in path.read_text().splitlines())
+        out[part] = [line for line in lines if line]
+    return out
+
+
+def split_from_lists(cfg: SplitConfig, index: dict) -> Dict[str, List[str]]:
+    """Sequences by the protocol's lists: an entry names a sequence (``50002_chicken_wings``) or a whole subject
+    (``50002``). Sequences in no list are left out, names in a list but not in the data are logged."""
+    lists = read_split_lists(cfg)
+    out = {"train": [], "val": [], "test": []}
+    used = set()
+    for s in index["sequences"]:
+        parts = [p for p, names in lists.items() if s["name"] in names or s["identity"] in names]
+        if len(parts) > 1:
+            raise ValueError(f"dataset.split.lists {cfg.lists!r}: sequence {s['name']!r} is in {parts}; one list each")
+        if parts:
+            out[parts[0]].append(s["name"])
+            used.update({s["name"], s["identity"]})
+    unused = {p: [n for n in names if n not in used] for p, names in lists.items()}
+    for part, names in unused.items():
+        if names:
+            log.warning("split list %s names %d sequences not in the data (e.g. %s)", cfg.list_files[part], len(names),
+                        names[:3])
+    left = [s["name"] for s in index["sequences"] if s["name"] not in used]
+    if left:
+        log.warning("%d sequences are in none of the split lists and are left out (e.g. %s)", len(left), left[:3])
+    return out
+
+
 def load_or_make_split(ds: DatasetConfig, index: dict) -> Dict[str, List[str]]:
     """Split of the sequences in ``index`` (by sequence or identity), read from ``<cache_dir>/split.json`` when
-    it exists, else made and written there. Returns ``{split: [sequence names]}``."""
+    it exists, else made and written there; groups the file does not know yet are added with `assign_group` and
+    the file rewritten. With ``dataset.split.lists`` the lists decide. Returns ``{split: [sequence names]}``."""
     cfg = ds.split
-    if cfg.group_by not in ("sequence", "identity"):
-        raise ValueError(f"dataset.split.group_by must be 'sequence' or 'identity', got {cfg.group_by!r}")
+    cfg.check()
+    if cfg.lists is not None:
+        return split_from_lists(cfg, index)
     key = "name" if cfg.group_by == "sequence" else "identity"
     path = Path(ds.cache_dir) / "split.json"
-    settings = dataclasses.asdict(cfg)
+    settings = _split_settings(cfg)
     groups = sorted({s[key] for s in index["sequences"]})
+    if not groups:
+        raise ValueError(f"no sequences to split for dataset {ds.name!r}; {path} left as it is")
     if path.exists():
         stored = json.loads(path.read_text())
         if stored.get("settings") != settings:
@@ -410,11 +679,17 @@ def load_or_make_split(ds: DatasetConfig, index: dict) -> Dict[str, List[str]]:
                 f"{path} was made with split settings {stored.get('settings')}, not {settings}; "
                 "delete it to make a new split"
             )
-        assigned = {g for part in stored["groups"].values() for g in part}
+        split_groups = stored["groups"]
+        assigned = {g for part in split_groups.values() for g in part}
         new = [g for g in groups if g not in assigned]
         if new:
-            raise ValueError(f"{path} does not assign {len(new)} groups found in the data (e.g. {new[:3]}); delete it to re-split")
-        split_groups = stored["groups"]
+            for g in new:
+                split_groups[assign_group(g, cfg)].append(g)
+            split_groups = {k: sorted(v) for k, v in split_groups.items()}
+            log.info("split %s: %d new groups added (%s), existing assignments kept", path, len(new),
+                     {k: sum(assign_group(g, cfg) == k for g in new) for k in split_groups})
+            with atomic_path(path) as tmp:
+                tmp.write_text(json.dumps({"settings": settings, "groups": split_groups}, indent=1))
     else:
         split_groups = make_split(groups, cfg)
         with atomic_path(path) as tmp:
@@ -456,12 +731,26 @@ def _run_dir() -> Path:
     return Path(HydraConfig.get().runtime.output_dir) if HydraConfig.initialized() else Path.cwd()
 
 
+def _run_or_exit(cfg) -> dict:
+    """`run`, with a bad setting (exit 2) or unusable data (exit 1) reported as one line instead of a traceback."""
+    try:
+        return run(cfg)
+    except ConfigError as exc:
+        log.error("configuration error: %s", exc)
+        print(f"configuration error: {exc}", file=sys.stderr)
+        raise SystemExit(2)
+    except (FileNotFoundError, NoUsableDataError) as exc:
+        log.error("%s", exc)
+        print(f"error: {exc}", file=sys.stderr)
+        raise SystemExit(1)
+
+
 def main() -> None:
     import hydra
 
     import fourd.config  # noqa: F401  (registers the schemas)
 
-    hydra.main(config_path="../../conf", config_name="preprocess", version_base="1.3")(run)()
+    hydra.main(config_path="../../conf", config_name="preprocess", version_base="1.3")(_run_or_exit)()
 
 
 if __name__ == "__main__":
