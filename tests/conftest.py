@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from fourd.data.formats import MeshSequence, write_anime, write_dfaust
+from fourd.data.formats import MeshSequence, write_anime, write_dfaust, write_mesh_folder, write_npz_sequence
 
 CONF_DIR = str(Path(__file__).resolve().parents[1] / "conf")
 
@@ -56,6 +56,51 @@ def write_dfaust_dataset(root: Path, subjects=(50002, 50004, 50007), motions=("w
             seqs[f"{subject}_{motion}"].vertices *= 1 + 0.05 * (s + m)
     write_dfaust(root / "registrations.hdf5", seqs)
     return root
+
+
+def write_npz_dataset(root: Path, count: int = 6, T: int = 20) -> Path:
+    kinds = ["sphere", "box", "ring"]
+    for i in range(count):
+        write_npz_sequence(root / f"{kinds[i % 3]}{i:02d}_move.npz", moving_shape(kinds[i % 3], T + i, i))
+    return root
+
+
+def write_mesh_folder_dataset(root: Path, count: int = 6, T: int = 18) -> Path:
+    kinds = ["sphere", "box", "ring"]
+    for i in range(count):
+        write_mesh_folder(root / f"{kinds[i % 3]}{i:02d}_move", moving_shape(kinds[i % 3], T + i, i),
+                          file_type="obj" if i % 2 == 0 else "ply")
+    return root
+
+
+def preprocess_cli(args, cwd_run: Path, timeout: float = 180):
+    """``python -m fourd.data.preprocess <args>`` in a subprocess (the user's path), run folder under ``cwd_run``."""
+    import os
+    import subprocess
+    import sys
+
+    cmd = [sys.executable, "-m", "fourd.data.preprocess", *map(str, args), "preview_sequences=0",
+           f"hydra.run.dir={cwd_run}"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "HYDRA_FULL_ERROR": "0"}
+    return subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=timeout, env=env)
+
+
+def tiny_preprocess_overrides(**extra) -> list:
+    return [f"dataset.preprocess.{k}={v}" for k, v in dict(TINY_PREPROCESS, **extra).items()] + [
+        "dataset.preprocess_workers=1"]
+
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="session")
+def npz_dir(tmp_path_factory) -> Path:
+    return write_npz_dataset(tmp_path_factory.mktemp("npz"))
+
+
+@pytest.fixture(scope="session")
+def mesh_folder_dir(tmp_path_factory) -> Path:
+    return write_mesh_folder_dataset(tmp_path_factory.mktemp("meshes"))
 
 
 @pytest.fixture(scope="session")

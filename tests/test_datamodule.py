@@ -7,7 +7,7 @@ import torch
 from conftest import TINY_PREPROCESS
 from fourd.data.datamodule import FourDDataModule
 
-DATASETS = ["synthetic", "synthetic_humans", "deformingthings4d", "dfaust"]
+DATASETS = ["synthetic", "synthetic_humans", "deformingthings4d", "dfaust", "npz", "mesh_folder"]
 TASKS = ["unconditional", "pointcloud_conditional", "completion"]
 
 
@@ -16,8 +16,9 @@ def synthetic_dir(tmp_path_factory):
     return tmp_path_factory.mktemp("synthetic")
 
 
-def overrides_for(dataset, tmp, anime_dir, dfaust_dir, synthetic_dir):
-    data_dir = {"deformingthings4d": anime_dir, "dfaust": dfaust_dir}.get(dataset, synthetic_dir)
+def overrides_for(dataset, tmp, anime_dir, dfaust_dir, synthetic_dir, npz_dir=None, mesh_folder_dir=None):
+    data_dir = {"deformingthings4d": anime_dir, "dfaust": dfaust_dir, "npz": npz_dir,
+                "mesh_folder": mesh_folder_dir}.get(dataset, synthetic_dir)
     over = [f"dataset={dataset}", f"dataset.data_dir={data_dir}", f"dataset.cache_dir={tmp / dataset}",
             "dataset.batch_size=2", "dataset.num_workers=0", "dataset.preprocess_workers=1",
             "dataset.sdf_points_per_item=300", "dataset.occupancy_points_per_item=200"]
@@ -28,10 +29,12 @@ def overrides_for(dataset, tmp, anime_dir, dfaust_dir, synthetic_dir):
 
 
 @pytest.mark.parametrize("dataset", DATASETS)
-def test_batches_for_every_dataset_and_task(compose, tmp_path_factory, anime_dir, dfaust_dir, synthetic_dir, dataset):
+def test_batches_for_every_dataset_and_task(compose, tmp_path_factory, anime_dir, dfaust_dir, synthetic_dir, npz_dir,
+                                           mesh_folder_dir, dataset):
     tmp = tmp_path_factory.mktemp("cache")
     for task in TASKS:
-        cfg = compose("preprocess", overrides_for(dataset, tmp, anime_dir, dfaust_dir, synthetic_dir) + [f"task={task}"])
+        cfg = compose("preprocess", overrides_for(dataset, tmp, anime_dir, dfaust_dir, synthetic_dir, npz_dir,
+                                                  mesh_folder_dir) + [f"task={task}"])
         dm = FourDDataModule(cfg.dataset, progress=False)
         dm.prepare_data()
         dm.setup("fit")
@@ -83,3 +86,53 @@ def test_typo_in_dataset_key_is_an_error(compose):
     for typo in ("dataset.batchsize=3", "dataset.preprocess.num_frame=3", "task.conditon=none"):
         with pytest.raises(ConfigCompositionException, match=typo.split("=")[0]):
             compose("preprocess", [typo])
+
+
+def test_training_meets_a_damaged_item_and_names_the_file(compose, tmp_path, anime_dir, dfaust_dir, synthetic_dir):
+    from fourd.data.formats import FormatError
+
+    cfg = compose("preprocess", overrides_for("deformingthings4d", tmp_path, anime_dir, dfaust_dir, synthetic_dir)
+                  + ["dataset.num_workers=1"])
+    dm = FourDDataModule(cfg.dataset, progress=False)
+    dm.setup("fit")
+    train = dm.dataset("train")
+    path = train.path(0)
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files}
+    np.savez(path, **dict(arrays, vertex_indices=arrays["vertex_indices"][:7]))  # after the run's own checks
+    with pytest.raises(Exception, match="damaged cache item") as info:  # raised in a DataLoader worker, re-raised here
+        for _ in dm.train_dataloader():
+            pass
+    assert str(path) in str(info.value) and "vertex_indices" in str(info.value)
+    path.write_bytes(b"PK\x03\x04")
+    with pytest.raises(FormatError, match="damaged cache item") as info:
+        train[0]
+    assert str(path) in str(info.value)
+
+
+def test_split_lists_are_honoured(compose, tmp_path, dfaust_dir, anime_dir, synthetic_dir):
+    """Occupancy Flow / CaDeX style lists: sequence names or whole subjects per line; the rest is left out."""
+    from fourd.config import ConfigError
+
+    lists = tmp_path / "lists"
+    lists.mkdir()
+    (lists / "train.lst").write_text("50002_walk\n50002_jump\n50004_walk\n")
+    (lists / "val.lst").write_text("# a comment\n50004_jump\n")
+    (lists / "test.lst").write_text("50007\n50099_unknown\n")  # a subject, and a name not in the data
+    over = overrides_for("dfaust", tmp_path, anime_dir, dfaust_dir, synthetic_dir) + [f"dataset.split.lists={lists}"]
+    dm = FourDDataModule(compose("preprocess", over).dataset, progress=False)
+    dm.setup()
+    seqs = {part: sorted({n.split("__")[0] for n in dm.dataset(part).names}) for part in ("train", "val", "test")}
+    assert seqs == {"train": ["50002_jump", "50002_walk", "50004_walk"], "val": ["50004_jump"],
+                    "test": ["50007_jump", "50007_walk"]}
+    assert dm.dataset("test").names[0] == "50007_jump__00000"  # 17-frame windows of the listed sequences
+    (lists / "val.lst").unlink()
+    with pytest.raises(ConfigError, match="dataset.split.lists=.*has no val.lst"):
+        dm2 = FourDDataModule(compose("preprocess", over).dataset, progress=False)
+        dm2.setup()
+    # without lists: the seeded split by subject
+    dm3 = FourDDataModule(compose("preprocess", overrides_for("dfaust", tmp_path / "s", anime_dir, dfaust_dir,
+                                                              synthetic_dir)).dataset, progress=False)
+    dm3.setup()
+    subjects = [{n[:5] for n in dm3.dataset(p).names} for p in ("train", "val", "test")]
+    assert all(subjects) and not (subjects[0] & subjects[2])

@@ -187,15 +187,119 @@ def test_split_file_reused_and_grouped_by_identity(tmp_path):
     stored["groups"]["train"], stored["groups"]["test"] = stored["groups"]["test"], stored["groups"]["train"]
     path.write_text(json.dumps(stored))
     assert pp.load_or_make_split(ds, index)["test"] == split["train"]  # the file is what counts
+    # a group found later (a file added or fixed) joins without moving any assigned group
     index["sequences"].append({"name": "new_m0", "identity": "new"})
-    with pytest.raises(ValueError, match="does not assign"):
-        pp.load_or_make_split(ds, index)
+    extended = pp.load_or_make_split(ds, index)
+    assert "new_m0" in sum(extended.values(), [])
+    for part in ("train", "val", "test"):
+        assert set(extended[part]) - {"new_m0"} == set(split["train" if part == "test" else "test" if part == "train" else part])
 
 
 def test_missing_data_is_a_clear_error(tmp_path):
     cfg = dataset_config("t", "anime", tmp_path / "empty", tmp_path / "cache")
     (tmp_path / "empty").mkdir()
-    with pytest.raises(FileNotFoundError, match="holds no .anime files"):
+    with pytest.raises(FileNotFoundError, match=r"holds no sequences.*expected <data_dir>/<subset>/<id>_<action>"):
         pp.preprocess_dataset(cfg, progress=False)
     with pytest.raises(Exception, match="num_frame"):
         pp.as_dataset_config(dict(cfg, preprocess={"num_frame": 3}))
+
+
+def test_up_and_forward_axes_are_applied_and_keyed(tmp_path):
+    """A z-up, (-y)-forward copy of a y-up sequence preprocesses to the same item as the original."""
+    from conftest import moving_shape
+    from fourd.data.formats import write_anime
+
+    seq = moving_shape("box", 18, 3)
+    turn = np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]], np.float64)  # y -> z, z -> -y
+    for folder, vertices in (("yup", seq.vertices), ("zup", seq.vertices.astype(np.float64) @ turn.T)):
+        write_anime(tmp_path / folder / "animals" / "box_move" / "box_move.anime", pp.MeshSequence(vertices, seq.faces))
+    a = dataset_config("a", "anime", tmp_path / "yup", tmp_path / "ca")
+    b = dataset_config("b", "anime", tmp_path / "zup", tmp_path / "cb", up_axis="z", forward_axis="-y")
+    ra, rb = pp.preprocess_dataset(a, progress=False), pp.preprocess_dataset(b, progress=False)
+    x, y = pp.load_item(ra / "items" / "box_move.npz"), pp.load_item(rb / "items" / "box_move.npz")
+    np.testing.assert_allclose(y["mesh_vertices"], x["mesh_vertices"], atol=1e-6)
+    np.testing.assert_allclose(y["rotation"] @ turn, np.eye(3), atol=1e-7)
+    assert ra.name != rb.name  # the axes are part of the cache key
+    raw = read_anime(tmp_path / "zup" / "animals" / "box_move" / "box_move.anime").vertices[y["frame_indices"]]
+    np.testing.assert_allclose((raw @ y["rotation"].T - y["center"]) * y["scale"], y["mesh_vertices"], atol=1e-5)
+    with pytest.raises(pp.ConfigError, match="forward_axis='-z': must differ from up_axis='z'"):
+        pp.as_dataset_config(dataset_config("c", "anime", tmp_path, tmp_path, up_axis="z", forward_axis="-z"))
+
+
+def test_axis_rotation_is_proper():
+    from itertools import product
+
+    for up, fwd in product(["x", "-x", "y", "-y", "z", "-z"], repeat=2):
+        if up[-1] == fwd[-1]:
+            continue
+        r = pp.axis_rotation(up, fwd)
+        np.testing.assert_allclose(r @ r.T, np.eye(3), atol=1e-12)
+        assert np.linalg.det(r) == pytest.approx(1.0)
+        np.testing.assert_allclose(r @ pp.axis_vector(up), [0, 1, 0])
+        np.testing.assert_allclose(r @ pp.axis_vector(fwd), [0, 0, 1])
+
+
+@pytest.mark.parametrize("key,value", [("frame_sampling", "evn"), ("num_frames", 0), ("num_vertices", -3),
+                                       ("window_stride", 0), ("box_size", 0.0), ("up_axis", "up")])
+def test_invalid_preprocess_setting_names_the_key(tmp_path, key, value):
+    cfg = dataset_config("t", "anime", tmp_path, tmp_path / "cache", **{key: value})
+    with pytest.raises(pp.ConfigError, match=f"dataset.preprocess.{key}={value!r}") as info:
+        pp.preprocess_dataset(cfg, progress=False)
+    assert info.value.key == f"dataset.preprocess.{key}"
+    assert not (tmp_path / "cache").exists()
+
+
+def test_second_run_waits_and_keeps_the_first_runs_files(tmp_path):
+    """Two preprocessing runs on one cache: the second waits on the lock instead of deleting in-flight files."""
+    data = write_anime_dataset(tmp_path / "data", count=3, T=18)
+    cfg = dataset_config("t", "anime", data, tmp_path / "cache")
+    root = pp.cache_root(pp.as_dataset_config(cfg))
+    (root / "items").mkdir(parents=True)
+    in_flight = root / "items" / ".sphere00_move0.npz.abc.tmp"
+    with pp._CacheLock(root):  # the first run, mid-write
+        in_flight.write_bytes(b"half an item")
+        code = f"from fourd.data.preprocess import preprocess_dataset; preprocess_dataset({cfg!r}, progress=False)"
+        proc = subprocess.Popen([sys.executable, "-c", code], stderr=subprocess.PIPE, text=True,
+                                env={**os.environ, "OMP_NUM_THREADS": "1"})
+        time.sleep(4.0)
+        assert proc.poll() is None, "the second run should wait for the lock"
+        assert in_flight.read_bytes() == b"half an item"
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err
+    assert "waiting for it to finish" in err
+    assert not in_flight.exists()  # stale once its writer is gone: cleaned by the run that holds the lock
+    assert len(list((root / "items").glob("*.npz"))) == 3
+
+
+def test_cache_items_honour_the_umask(tmp_path):
+    data = write_anime_dataset(tmp_path / "data", count=2, T=18)
+    old = os.umask(0o002)
+    try:
+        root = pp.preprocess_dataset(dataset_config("t", "anime", data, tmp_path / "cache"), progress=False)
+    finally:
+        os.umask(old)
+    for p in list((root / "items").iterdir()) + [root / "index.json", root / "report.json"]:
+        if p.name != ".lock":
+            assert p.stat().st_mode & 0o777 == 0o664, p
+
+
+def test_damaged_item_is_a_format_error_naming_the_file(tmp_path):
+    data = write_anime_dataset(tmp_path / "data", count=1, T=18)
+    ds = pp.as_dataset_config(dataset_config("t", "anime", data, tmp_path / "cache"))
+    root = pp.preprocess_dataset(ds, progress=False)
+    (path,) = (root / "items").glob("*.npz")
+    good = path.read_bytes()
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files}
+    flipped = bytearray(good); flipped[len(good) // 3] ^= 0x55
+    cases = {"truncated": lambda: path.write_bytes(good[: len(good) // 2]),
+             "crc": lambda: path.write_bytes(bytes(flipped)),
+             "missing_key": lambda: np.savez(path, **{k: v for k, v in arrays.items() if k != "times"}),
+             "wrong_shape": lambda: np.savez(path, **dict(arrays, input_points=arrays["input_points"][:, :3]))}
+    for case, damage in cases.items():
+        damage()
+        with pytest.raises(pp.FormatError, match="damaged cache item") as info:
+            pp.load_item(path, check=ds.preprocess)
+        assert str(path) in str(info.value), case
+    path.write_bytes(good)
+    pp.load_item(path, check=ds.preprocess)

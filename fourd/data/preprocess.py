@@ -433,7 +433,9 @@ def process_sequence(ref: SequenceRef, items_dir: Path, ds: DatasetConfig) -> di
                                        "frames": seq.num_frames}))
         return {"sequence": ref.name, "identity": ref.identity, "items": names}
     except (FormatError, ValueError) as exc:
-        reason = exc.problem if isinstance(exc, FormatError) else str(exc)
+        reason = str(exc)
+        if isinstance(exc, FormatError) and exc.path == str(ref.path):
+            reason = exc.problem  # the report's "path" already names the file; a frame file of a folder stays named
         return {"sequence": ref.name, "path": ref.path, "error": reason}
 
 
