@@ -19,7 +19,8 @@ sampler:                  # null: the checkpoint's own setting
   guidance_scale: null    # classifier-free guidance (conditional checkpoints)
 condition: null           # null | test_split | a .ply/.xyz/.npy/.obj/.npz point cloud or mesh file
 num_conditions: 4         # test_split: the first this many test items
-condition_points: 2048    # points of a condition file (surface samples of a mesh, subsample of a cloud)
+condition_points: 2048    # points of a condition file (surface samples of a mesh, subsample of a cloud; a cloud with
+                          # fewer points is resampled with repetition, with a warning)
 box_size: 0.9             # condition files are normalised like the training data: largest side -> box_size
 dataset_source: config    # test_split items from: config (evaluate's dataset=...) | checkpoint (its training dataset)
 device: cpu               # cpu | cuda | auto

@@ -25,7 +25,7 @@ import torch
 
 from fourd.data.formats import FormatError, MeshSequence
 from fourd.io.export import MESH_EXTENSIONS, load_mesh
-from fourd.pipeline.commands.sample import append_jsonl, command_dataset, resolve_device, write_item
+from fourd.pipeline.commands.sample import append_jsonl, check_resolution, command_dataset, resolve_device, write_item
 from fourd.pipeline.retarget import retarget
 from fourd.systems.deformation import DeformationModule
 from fourd.systems.sdf import SDFModule
@@ -98,6 +98,7 @@ def _resolve(spec: str, c, items: _Items, *,
 
 def run(cfg, run_dir: Path) -> dict:
     c = cfg.command
+    check_resolution(c)
     device = resolve_device(c.device)
     dfm_module = load_module(c.deformation, expected=DeformationModule, device=device, prefer=c.prefer)
     sdf_net = load_module(c.sdf, expected=SDFModule, device=device, prefer=c.prefer).net if c.sdf else None
@@ -111,10 +112,15 @@ def run(cfg, run_dir: Path) -> dict:
     if not shapes:
         raise ValueError("command.shape: give at least one shape")
     run_dir = Path(run_dir)
-    records = []
+    records, used = [], set()
     for spec in shapes:
         s_label, source, s_seq, _ = _resolve(spec, c, items, allow_mesh=True)
         name = f"{s_label}__{m_label}"
+        for k in range(2, len(shapes) + 2):  # a/bear.obj and b/bear.obj: bear__walk, bear_2__walk
+            if name not in used:
+                break
+            name = f"{s_label}_{k}__{m_label}"
+        used.add(name)
         result = retarget(sdf_net, dfm_module.net, shape_source=source,
                           motion_source=m_latent if m_latent is not None else m_seq,
                           num_frames=c.num_frames if c.num_frames is not None else m_seq.num_frames,

@@ -19,6 +19,7 @@ like the training data (bounding-box centre to 0, largest side to ``box_size``).
 from __future__ import annotations
 
 import json
+import logging
 from pathlib import Path
 from typing import Dict, List, Optional, Tuple
 
@@ -33,6 +34,8 @@ from fourd.pipeline.generate import generate
 from fourd.pipeline.retarget import normalise_mesh
 from fourd.systems.diffusion import LatentDiffusionModule
 from fourd.systems.stage1 import load_module
+
+log = logging.getLogger(__name__)
 
 
 # ------------------------------------------------------------------------------------------ shared with retarget
@@ -76,9 +79,16 @@ def append_jsonl(path: Path, record: dict) -> None:
 
 
 # ------------------------------------------------------------------------------------------ conditions
+def check_resolution(c) -> None:
+    """``command.resolution`` must give a grid (>= 2 samples per axis); checked before any checkpoint is loaded."""
+    if isinstance(c.resolution, bool) or not isinstance(c.resolution, int) or c.resolution < 2:
+        raise ValueError(f"command.resolution={c.resolution!r}: must be an integer >= 2 (grid samples per axis)")
+
+
 def condition_from_file(path, *, num_points: int, box_size: float, seed: int) -> np.ndarray:
     """(num_points, 3) float32 condition points from a mesh (surface samples) or a point cloud file (subsampled),
-    normalised like the training data."""
+    normalised like the training data. A cloud with fewer than ``num_points`` points is resampled with repetition
+    (each point at least once), with a warning: the model reads ``num_points`` points, as it was trained."""
     path = Path(path)
     rng = np.random.default_rng(seed)
     mesh = None
@@ -95,7 +105,12 @@ def condition_from_file(path, *, num_points: int, box_size: float, seed: int) ->
         return interpolate_surface(v.astype(np.float64), f, fi, bary).astype(np.float32)
     points = load_point_cloud(path)
     points, _, _ = normalise_mesh(points, box_size=box_size)
-    idx = rng.choice(len(points), size=num_points, replace=len(points) < num_points)
+    if len(points) < num_points:
+        log.warning("condition %s has %d points, fewer than command.condition_points=%d; resampling with repetition "
+                    "(every point kept, %d repeated)", path, len(points), num_points, num_points - len(points))
+        idx = np.concatenate([rng.permutation(len(points)), rng.choice(len(points), size=num_points - len(points))])
+        return points[idx]
+    idx = rng.choice(len(points), size=num_points, replace=False)
     return points[idx]
 
 
@@ -127,6 +142,7 @@ def _conditions(cfg, module) -> List[Tuple[str, np.ndarray]]:
 # ------------------------------------------------------------------------------------------ command
 def run(cfg, run_dir: Path) -> dict:
     c = cfg.command
+    check_resolution(c)
     device = resolve_device(c.device)
     module = load_module(c.checkpoint, expected=LatentDiffusionModule, device=device, prefer=c.prefer)
     module.stage1_nets()  # load (and check) the stage-1 checkpoints before any sampling
@@ -183,4 +199,7 @@ def run(cfg, run_dir: Path) -> dict:
                                                  size=int(c.preview_size)))
     if not ok:
         result["warning"] = "no sample decoded to a surface (an undertrained model?): see samples[*].error"
+        (run_dir / "summary.json").write_text(json.dumps(result, indent=1, default=str))
+        raise RuntimeError(f"all {len(records)} samples failed ({records[0]['error'] if records else 'none requested'}); "
+                           f"details in {run_dir / 'summary.json'}")
     return result
