@@ -375,7 +375,7 @@ def _manifest(items_dir: Path, name: str) -> Path:
     return items_dir / f"{name}.json"
 
 
-def _file_sha256(path: Path) -> str:
+def file_sha256(path: Path) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as fh:
         for block in iter(lambda: fh.read(1 << 22), b""):
@@ -401,7 +401,7 @@ def sequence_done(items_dir: Path, name: str, verify: str = "hash") -> Tuple[Opt
         f = items_dir / f"{item}.npz"
         expect = files.get(item, {})
         try:
-            ok = f.stat().st_size == expect.get("bytes") and (verify != "hash" or _file_sha256(f) == expect.get("sha256"))
+            ok = f.stat().st_size == expect.get("bytes") and (verify != "hash" or file_sha256(f) == expect.get("sha256"))
         except OSError:
             ok = False
         if not ok:
@@ -448,7 +448,7 @@ def _reuse(path: Path, cfg: PreprocessConfig) -> Optional[dict]:
     except FormatError:
         path.unlink(missing_ok=True)
         return None
-    return {"bytes": path.stat().st_size, "sha256": _file_sha256(path)}
+    return {"bytes": path.stat().st_size, "sha256": file_sha256(path)}
 
 
 def _worker(args):
