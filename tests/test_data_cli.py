@@ -247,3 +247,11 @@ def test_all_sequences_bad_exits_non_zero_without_a_split(tmp_path):
     assert res.returncode == 1
     assert "no usable sequence" in res.stderr and "truncated header" in res.stderr and "report.json" in res.stderr
     assert not (tmp_path / "cache" / "split.json").exists()
+
+
+def test_duplicate_sequence_names_are_one_clear_error(tmp_path):
+    for group in ("a", "b"):
+        write_mesh_folder(tmp_path / "meshes" / group / "walk", moving_shape("box", 17, 0))
+    res = cli(tmp_path, "mesh_folder", tmp_path / "meshes")
+    assert res.returncode == 1 and "not unique" in res.stderr and str(tmp_path / "meshes" / "a" / "walk") in res.stderr
+    assert "Traceback" not in res.stderr

@@ -91,8 +91,12 @@ ITEM_KEYS = (
 )
 
 
-class NoUsableDataError(ValueError):
-    """Every sequence found was skipped; ``report`` is the path of the report that lists why."""
+class DatasetError(ValueError):
+    """The data as a whole cannot be used as configured (names not unique, a split file that disagrees)."""
+
+
+class NoUsableDataError(DatasetError):
+    """Every sequence found was skipped; the message names the report that lists why."""
 
 
 @dataclass(frozen=True)
@@ -194,7 +198,9 @@ def discover_sequences(ds: DatasetConfig) -> Tuple[List[SequenceRef], List[dict]
     names = [r.name for r in refs]
     dupes = sorted({n for n in names if names.count(n) > 1})
     if dupes:
-        raise ValueError(f"sequence names are not unique under {root}: {dupes[:5]}")
+        paths = [r.path for r in refs if r.name == dupes[0]]
+        raise DatasetError(f"sequence names are not unique under {root}: {dupes[:5]} (e.g. {paths[:2]}); sequences "
+                           "are named by file or folder name, so rename one or narrow dataset.subsets")
     refs.sort(key=lambda r: r.name)
     return refs, bad
 
@@ -328,8 +334,9 @@ def check_item(path, arrays: Dict[str, np.ndarray], cfg: PreprocessConfig) -> No
     sizes = {"T": cfg.num_frames, "S": cfg.num_frames if cfg.sdf_all_frames else 1}
     if "mesh_vertices" in arrays and arrays["mesh_vertices"].ndim == 3:
         sizes["N"] = arrays["mesh_vertices"].shape[1]
+    shapes = item_shapes(cfg)
     for key, array in arrays.items():
-        want = item_shapes(cfg).get(key)
+        want = shapes.get(key)
         if want is None:
             continue
         want = tuple(sizes.get(d, d) if isinstance(d, str) else d for d in want)
@@ -645,7 +652,7 @@ def split_from_lists(cfg: SplitConfig, index: dict) -> Dict[str, List[str]]:
     for s in index["sequences"]:
         parts = [p for p, names in lists.items() if s["name"] in names or s["identity"] in names]
         if len(parts) > 1:
-            raise ValueError(f"dataset.split.lists {cfg.lists!r}: sequence {s['name']!r} is in {parts}; one list each")
+            raise DatasetError(f"dataset.split.lists {cfg.lists!r}: sequence {s['name']!r} is in {parts}; one list each")
         if parts:
             out[parts[0]].append(s["name"])
             used.update({s["name"], s["identity"]})
@@ -673,11 +680,11 @@ def load_or_make_split(ds: DatasetConfig, index: dict) -> Dict[str, List[str]]:
     settings = _split_settings(cfg)
     groups = sorted({s[key] for s in index["sequences"]})
     if not groups:
-        raise ValueError(f"no sequences to split for dataset {ds.name!r}; {path} left as it is")
+        raise DatasetError(f"no sequences to split for dataset {ds.name!r}; {path} left as it is")
     if path.exists():
         stored = json.loads(path.read_text())
         if stored.get("settings") != settings:
-            raise ValueError(
+            raise DatasetError(
                 f"{path} was made with split settings {stored.get('settings')}, not {settings}; "
                 "delete it to make a new split"
             )
@@ -741,7 +748,7 @@ def _run_or_exit(cfg) -> dict:
         log.error("configuration error: %s", exc)
         print(f"configuration error: {exc}", file=sys.stderr)
         raise SystemExit(2)
-    except (FileNotFoundError, NoUsableDataError) as exc:
+    except (FileNotFoundError, DatasetError) as exc:
         log.error("%s", exc)
         print(f"error: {exc}", file=sys.stderr)
         raise SystemExit(1)
