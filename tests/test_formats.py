@@ -415,3 +415,20 @@ def test_npz_sequence_malformed(tmp_path, case, match):
     with pytest.raises(FormatError, match=match) as info:
         read_npz_sequence(path, max_bytes=1000 if case == "huge" else None)
     assert str(path) in str(info.value)
+
+
+def test_dfaust_virtual_dataset_outside_root_refused(tmp_path):
+    seq = make_sequence(T=3, subdivisions=1)
+    write_dfaust(tmp_path / "outside.hdf5", {"50009_run": seq})
+    root = tmp_path / "data"
+    root.mkdir()
+    shape = (seq.num_vertices, 3, 3)
+    layout = h5py.VirtualLayout(shape=shape, dtype="f4")
+    layout[:] = h5py.VirtualSource(str(tmp_path / "outside.hdf5"), "50009_run", shape=shape)
+    with h5py.File(root / "r.hdf5", "w") as h5:
+        h5.create_dataset("faces", data=seq.faces.astype(np.int32))
+        h5.create_virtual_dataset("50002_virtual", layout)
+    with pytest.raises(FormatError, match="is virtual, mapped from .*outside"):
+        read_dfaust(root / "r.hdf5", "50002_virtual", root=root)
+    # the same mapping inside root reads
+    assert read_dfaust(root / "r.hdf5", "50002_virtual", root=tmp_path).num_frames == 3
