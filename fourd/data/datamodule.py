@@ -38,7 +38,8 @@ from torch.utils.data import DataLoader, Dataset
 
 from fourd.config import PreprocessConfig
 from fourd.data.formats import MeshSequence
-from fourd.data.preprocess import as_dataset_config, cache_root, load_item, load_or_make_split, preprocess_dataset
+from fourd.data.preprocess import as_dataset_config, cache_root, load_item, preprocess_dataset
+from fourd.data.split import load_or_make_split
 
 SPLITS = ("train", "val", "test")
 
