@@ -12,6 +12,8 @@ from omegaconf import DictConfig
 
 import fourd.config  # noqa: F401  (registers the config schemas)
 from fourd.checkpoints import CheckpointError
+from fourd.config import ConfigError
+from fourd.data.split import DatasetError
 from fourd.pipeline.commands import run_command
 
 
@@ -20,8 +22,11 @@ def main(cfg: DictConfig) -> None:
     try:
         result = run_command(cfg)
     except (CheckpointError, FileNotFoundError) as exc:
-        logging.getLogger("evaluate").error("%s", exc)  # one line that names the file; no traceback
+        print(f"error: {exc}", file=sys.stderr)  # one line that names the file or key; no traceback
         sys.exit(1)
+    except (ConfigError, DatasetError) as exc:
+        print(f"configuration error: {exc}", file=sys.stderr)
+        sys.exit(2)
     logging.getLogger("evaluate").info("done: %s", result)
 
 

@@ -12,6 +12,8 @@ from omegaconf import DictConfig
 
 import fourd.config  # noqa: F401  (registers the config schemas)
 from fourd.checkpoints import CheckpointError
+from fourd.config import ConfigError
+from fourd.data.split import DatasetError
 from fourd.pipeline.training import train
 from fourd.systems.base import NonFiniteLossError
 
@@ -21,8 +23,11 @@ def main(cfg: DictConfig) -> None:
     try:
         result = train(cfg)
     except (NonFiniteLossError, CheckpointError, FileNotFoundError) as exc:
-        logging.getLogger("train").error("%s", exc)  # one line that names the file; no traceback
+        print(f"error: {exc}", file=sys.stderr)  # one line that names the file or key; no traceback
         sys.exit(1)
+    except (ConfigError, DatasetError) as exc:
+        print(f"configuration error: {exc}", file=sys.stderr)
+        sys.exit(2)
     logging.getLogger("train").info("done: %s", result)
 
 

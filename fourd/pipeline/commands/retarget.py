@@ -26,7 +26,7 @@ import torch
 from fourd.data.formats import FormatError, MeshSequence
 from fourd.io.export import MESH_EXTENSIONS, load_mesh
 from fourd.pipeline.commands import command_device
-from fourd.pipeline.commands.sample import append_jsonl, command_dataset, write_item
+from fourd.pipeline.commands.sample import append_jsonl, check_resolution, command_dataset, write_item
 from fourd.pipeline.retarget import retarget
 from fourd.pipeline.stage1 import Stage1
 
@@ -97,6 +97,7 @@ def _resolve(spec: str, c, items: _Items, *,
 
 def run(cfg, run_dir: Path) -> dict:
     c = cfg.command
+    check_resolution(c)
     stage1 = Stage1.from_checkpoints(c.sdf or None, c.deformation, device=command_device(cfg), prefer=c.prefer)
     trained_on = stage1.sources["deformation"].get("dataset") or {}
     motion_frames = c.motion_frames
@@ -108,10 +109,15 @@ def run(cfg, run_dir: Path) -> dict:
     if not shapes:
         raise ValueError("command.shape: give at least one shape")
     run_dir = Path(run_dir)
-    records = []
+    records, used = [], set()
     for spec in shapes:
         s_label, source, s_seq, _ = _resolve(spec, c, items, allow_mesh=True)
         name = f"{s_label}__{m_label}"
+        for k in range(2, len(shapes) + 2):  # a/bear.obj and b/bear.obj: bear__walk, bear_2__walk
+            if name not in used:
+                break
+            name = f"{s_label}_{k}__{m_label}"
+        used.add(name)
         result = retarget(stage1, shape_source=source,
                           motion_source=m_latent if m_latent is not None else m_seq,
                           num_frames=c.num_frames if c.num_frames is not None else m_seq.num_frames,
