@@ -66,29 +66,81 @@ def naive_normalize_paper(seq: np.ndarray) -> np.ndarray:
 # ----------------------------------------------------------------------------------------------------------
 
 
+def brute_chamfer(x: np.ndarray, y: np.ndarray) -> float:
+    """PointFlow CD from the full (P, Q) float64 distance matrix (for clouds too large for the python loops)."""
+    d = ((x[:, None].astype(np.float64) - y[None].astype(np.float64)) ** 2).sum(-1)
+    return float(d.min(axis=1).mean() + d.min(axis=0).mean())
+
+
+BACKENDS = ["kdtree", "matmul"]
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("B,P,Q", [(1, 1, 1), (2, 5, 7), (3, 17, 4), (2, 40, 33)])
-def test_chamfer_distance_matches_naive(B, P, Q):
+def test_chamfer_distance_matches_naive(B, P, Q, backend):
     rng = np.random.default_rng(B * 100 + P + Q)
     x = rng.normal(size=(B, P, 3))
     y = rng.normal(size=(B, Q, 3)) + 0.3
     ref = np.array([naive_chamfer(x[b], y[b]) for b in range(B)])
-    got64 = M.chamfer_distance(torch.from_numpy(x), torch.from_numpy(y))
+    got64 = M.chamfer_distance(torch.from_numpy(x), torch.from_numpy(y), backend=backend)
     assert got64.dtype == torch.float64 and got64.shape == (B,)
     np.testing.assert_allclose(got64.numpy(), ref, rtol=1e-10, atol=1e-12)
-    got32 = M.chamfer_distance(torch.from_numpy(x).float(), torch.from_numpy(y).float())
+    got32 = M.chamfer_distance(torch.from_numpy(x).float(), torch.from_numpy(y).float(), backend=backend)
+    assert got32.dtype == torch.float32
     np.testing.assert_allclose(got32.numpy(), ref, rtol=1e-4, atol=1e-6)
     # tiny tiles (many row and batch chunks) give the same numbers
-    tiled = M.chamfer_distance(torch.from_numpy(x), torch.from_numpy(y), max_elements=3)
+    tiled = M.chamfer_distance(torch.from_numpy(x), torch.from_numpy(y), max_elements=3, backend="matmul")
     np.testing.assert_allclose(tiled.numpy(), got64.numpy(), rtol=1e-12, atol=1e-14)
 
 
-def test_chamfer_distance_float32_far_from_origin():
-    # The per-pair common origin keeps float32 accurate for clouds far from the origin.
+@pytest.mark.parametrize("leaf", [1, 4, 32])
+@pytest.mark.parametrize("P,Q", [(1, 1), (1, 2), (2, 2), (2, 300), (33, 5), (257, 100), (2048, 2048), (1000, 65)])
+def test_kd_chamfer_pairs_exact_against_brute_force(P, Q, leaf):
+    """fourd.ops.chamfer on random clouds, all-duplicate clouds and clouds with repeated points, both dtypes."""
+    from fourd.ops.chamfer import chamfer_pairs, prepare_clouds
+
+    rng = np.random.default_rng(P * 7 + Q)
+    x = rng.normal(size=(3, P, 3))
+    y = rng.normal(size=(4, Q, 3)) * 0.5 + 0.2
+    y[1] = y[1, :1]  # one point repeated Q times
+    x[2, P // 2 :] = x[2, : P - P // 2]  # half the points duplicated
+    ii, jj = np.array([0, 1, 2, 0, 2]), np.array([0, 1, 3, 2, 1])
+    ref = np.array([brute_chamfer(x[i], y[j]) for i, j in zip(ii, jj)])
+    for dtype, rtol in ((np.float64, 1e-12), (np.float32, 1e-5)):
+        got = chamfer_pairs(prepare_clouds(x.astype(dtype), leaf=leaf), prepare_clouds(y.astype(dtype), leaf=leaf),
+                            ii, jj)
+        assert got.dtype == np.float64 and got.shape == (5,)
+        np.testing.assert_allclose(got, ref, rtol=rtol, atol=1e-12)
+
+
+def test_kd_chamfer_rejects_bad_input():
+    from fourd.ops.chamfer import chamfer_pairs, prepare_clouds
+
+    with pytest.raises(ValueError, match=r"clouds must be \(C, P, 3\)"):
+        prepare_clouds(np.zeros((4, 3)))
+    with pytest.raises(ValueError, match="at least one point"):
+        prepare_clouds(np.zeros((2, 0, 3)))
+    with pytest.raises(ValueError, match="non-finite"):
+        prepare_clouds(np.array([[[0.0, np.nan, 0.0]]]))
+    a = prepare_clouds(np.zeros((2, 5, 3), np.float32))
+    with pytest.raises(ValueError, match="same dtype"):
+        chamfer_pairs(a, prepare_clouds(np.zeros((2, 5, 3))), [0], [0])
+    with pytest.raises(ValueError, match="out of range"):
+        chamfer_pairs(a, a, [0], [2])
+    with pytest.raises(ValueError, match="backend must be one of"):
+        M.chamfer_distance(torch.zeros(1, 2, 3), torch.zeros(1, 2, 3), backend="faiss")
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_chamfer_distance_float32_far_from_origin(backend):
+    # The per-pair common origin keeps float32 accurate for clouds far from the origin (matmul); the kd path
+    # subtracts coordinates directly.
     rng = np.random.default_rng(1)
     x = rng.normal(scale=0.01, size=(2, 30, 3)) + 100.0
     y = rng.normal(scale=0.01, size=(2, 20, 3)) + 100.0
     ref = np.array([naive_chamfer(x[b], y[b]) for b in range(2)])
-    got = M.chamfer_distance(torch.tensor(x, dtype=torch.float32), torch.tensor(y, dtype=torch.float32))
+    got = M.chamfer_distance(torch.tensor(x, dtype=torch.float32), torch.tensor(y, dtype=torch.float32),
+                             backend=backend)
     np.testing.assert_allclose(got.numpy(), ref, rtol=1e-2)
 
 
@@ -111,8 +163,9 @@ def test_chamfer_distance_rejects_bad_shapes():
         M.chamfer_distance(torch.zeros(2, 4, 3), torch.zeros(3, 4, 3))
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("S,R,T,P,Q", [(1, 1, 1, 3, 3), (3, 4, 2, 6, 5), (5, 2, 3, 9, 11)])
-def test_pairwise_chamfer_matches_naive_and_chunking(S, R, T, P, Q):
+def test_pairwise_chamfer_matches_naive_and_chunking(S, R, T, P, Q, backend):
     rng = np.random.default_rng(S * 31 + R * 7 + T)
     a = rng.normal(size=(S, T, P, 3))
     b = rng.normal(size=(R, T, Q, 3))
@@ -120,16 +173,17 @@ def test_pairwise_chamfer_matches_naive_and_chunking(S, R, T, P, Q):
     for chunk_size, max_elements in [(1, None), (3, 7), (100, None), (2, 1)]:
         got = M.pairwise_chamfer(
             torch.from_numpy(a), torch.from_numpy(b), chunk_size=chunk_size, max_elements=max_elements,
-            device="cpu", progress=False,
+            device="cpu", progress=False, backend=backend,
         )
         assert got.shape == (S, R) and got.dtype == torch.float64
         np.testing.assert_allclose(got.numpy(), ref, rtol=1e-10, atol=1e-12)
 
 
-def test_self_pairwise_matches_pairwise():
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_self_pairwise_matches_pairwise(backend):
     a = torch.randn(5, 3, 8, 3, generator=torch.Generator().manual_seed(3), dtype=torch.float64)
-    full = M.pairwise_chamfer(a, a, progress=False, device="cpu")
-    sym = M.self_pairwise_chamfer(a, chunk_size=2, progress=False, device="cpu")
+    full = M.pairwise_chamfer(a, a, progress=False, device="cpu", backend=backend)
+    sym = M.self_pairwise_chamfer(a, chunk_size=2, progress=False, device="cpu", backend=backend)
     off = ~torch.eye(5, dtype=torch.bool)
     torch.testing.assert_close(sym[off], full[off])
     assert torch.all(sym.diagonal() == 0) and torch.allclose(sym, sym.T)
@@ -225,6 +279,40 @@ def test_generation_metrics_matches_naive_pipeline():
     # Identical sets: MMD 0, full coverage.
     same = M.generation_metrics(refs, refs.copy(), progress=False)
     assert same["mmd"] == pytest.approx(0.0, abs=1e-9) and same["cov"] == 1.0
+    # the matmul reference path gives the same metrics
+    mm = M.generation_metrics(torch.from_numpy(samples), torch.from_numpy(refs), progress=False, backend="matmul")
+    assert mm == pytest.approx(got, rel=1e-9)
+
+
+def test_memorisation_names_a_copied_training_item():
+    """A sample that is a copy of training item 2 has distance 0 to it and names it; a new sample does not."""
+    rng = np.random.default_rng(12)
+    T, P = 2, 40
+    train = rng.normal(size=(4, T, P, 3)) * np.array([1.0, 0.6, 0.3])
+    names = ["bear_walk", "fox_run", "deer_jump", "cat_sit"]
+    refs = train[[0, 1, 3]] + rng.normal(scale=0.05, size=(3, T, P, 3))  # held-out: near, never equal
+    samples = np.stack([train[2], rng.normal(size=(T, P, 3))])
+    got = M.generation_metrics(samples, refs, train=train, train_names=names, progress=False)
+    mem = got["memorisation"]
+    assert mem["nearest_train_name"][0] == "deer_jump" and mem["nearest_train_index"][0] == 2
+    assert mem["nearest_train_distance"][0] == pytest.approx(0.0, abs=1e-12)
+    assert mem["nearest_train_distance"][1] > 0.05
+    # the test split's own nearest-training distances: each reference is nearest to the item it was made from
+    assert mem["reference_nearest_train_name"] == ["bear_walk", "fox_run", "cat_sit"]
+    ref_d = np.array(mem["reference_nearest_train_distance"])
+    assert np.all(ref_d > 0)
+    assert mem["fraction_below_reference_min"] == 0.5  # the copy, not the new shape
+    assert mem["reference_quantiles"]["q0"] == pytest.approx(ref_d.min())
+    assert mem["sample_quantiles"]["q1"] == pytest.approx(max(mem["nearest_train_distance"]))
+    # the same distances as pairwise_chamfer on the normalised sets
+    d = M.pairwise_chamfer(M.normalize_sequences(samples), M.normalize_sequences(train), progress=False)
+    np.testing.assert_allclose(mem["nearest_train_distance"], d.min(dim=1).values.numpy(), rtol=1e-12)
+    # the Table 1 numbers do not change when the training set is given
+    assert {k: got[k] for k in ("mmd", "cov", "1nna")} == M.generation_metrics(samples, refs, progress=False)
+    with pytest.raises(ValueError, match="train_names must have N = 4"):
+        M.generation_metrics(samples, refs, train=train, train_names=names[:3], progress=False)
+    with pytest.raises(ValueError, match="same number of frames"):
+        M.generation_metrics(samples, refs, train=train[:, :1], progress=False)
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -453,3 +541,13 @@ def test_pairwise_chamfer_cuda_matches_cpu():
     gpu = M.pairwise_chamfer(a, b, device="cuda", progress=False)
     torch.testing.assert_close(gpu, cpu, rtol=1e-4, atol=1e-6)
     assert math.isfinite(float(gpu.sum()))
+
+
+@pytest.mark.gpu
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_generation_metrics_cuda_matches_cpu_kdtree():
+    g = torch.Generator().manual_seed(2)
+    a, b = torch.randn(6, 4, 300, 3, generator=g), torch.randn(7, 4, 250, 3, generator=g)
+    cpu = M.generation_metrics(a, b, device="cpu", progress=False)
+    gpu = M.generation_metrics(a, b, device="cuda", progress=False)
+    assert gpu == pytest.approx(cpu, rel=1e-5)

@@ -2,6 +2,7 @@
 metrics, and their tables."""
 
 from fourd.eval.metrics import (
+    BACKENDS,
     NORMALIZATIONS,
     chamfer_distance,
     chamfer_l1,
@@ -11,6 +12,7 @@ from fourd.eval.metrics import (
     format_table2,
     generation_metrics,
     iou_from_mesh,
+    memorisation_report,
     metrics_from_distances,
     normalize_sequences,
     pairwise_chamfer,
@@ -19,6 +21,7 @@ from fourd.eval.metrics import (
 )
 
 __all__ = [
+    "BACKENDS",
     "NORMALIZATIONS",
     "chamfer_distance",
     "chamfer_l1",
@@ -28,6 +31,7 @@ __all__ = [
     "format_table2",
     "generation_metrics",
     "iou_from_mesh",
+    "memorisation_report",
     "metrics_from_distances",
     "normalize_sequences",
     "pairwise_chamfer",

@@ -24,15 +24,21 @@ Completion (Table 2; Occupancy Flow / CaDeX protocol), per frame and averaged ov
     * correspondence error = mean L2 distance between predicted vertex tracks and the ground-truth tracks of
       their nearest ground-truth surface points at frame 0 (:func:`correspondence_error`).
 
-Distances in the generation metrics are computed with an augmented matrix product
-(``|x|^2 + |y|^2 - 2 x.y`` as one batched matmul, after moving each frame pair to a common origin so that
-float32 keeps its precision) in tiles whose size is bounded by ``max_elements``, on any torch device.
+Distances in the generation metrics have two exact backends (``backend=``): ``kdtree`` (the CPU default) prepares
+every frame's cloud once, as kd-ordered leaves with boxes, and computes each frame pair with pruned dense blocks
+(`fourd.ops.chamfer`, compiled with numba, pairs in parallel); ``matmul`` (the CUDA default, and the reference)
+forms the distances as an augmented matrix product (``|x|^2 + |y|^2 - 2 x.y`` as one batched matmul, after moving
+each frame pair to a common origin so that float32 keeps its precision) in tiles bounded by ``max_elements``.
+
+Memorisation (:func:`memorisation_report`): given the training sequences too, :func:`generation_metrics` reports
+for every sample its nearest training sequence (4D distance, same normalisation) beside the test split's own
+nearest-training distances, the reference distribution of a model that generalises as well as held-out data.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Mapping, Optional
+from typing import Mapping, Optional, Sequence
 
 import numpy as np
 import torch
@@ -45,7 +51,9 @@ __all__ = [
     "self_pairwise_chamfer",
     "normalize_sequences",
     "NORMALIZATIONS",
+    "BACKENDS",
     "metrics_from_distances",
+    "memorisation_report",
     "generation_metrics",
     "sample_sequence_points",
     "iou_from_mesh",
@@ -57,6 +65,7 @@ __all__ = [
 ]
 
 NORMALIZATIONS = ("paper", "hyperdiffusion", "none")
+BACKENDS = ("auto", "kdtree", "matmul")
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -127,7 +136,24 @@ def _frame_pair_chamfer(x: torch.Tensor, y: torch.Tensor, max_elements: int) -> 
 # ----------------------------------------------------------------------------------------------------------
 
 
-def chamfer_distance(x, y, *, max_elements: Optional[int] = None) -> torch.Tensor:
+def _resolve_backend(backend: str, device: torch.device) -> str:
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    if backend == "auto":
+        return "matmul" if device.type == "cuda" else "kdtree"
+    if backend == "kdtree" and device.type != "cpu":
+        raise ValueError(f"backend 'kdtree' runs on the CPU, got device {str(device)!r}; use 'matmul' or 'auto'")
+    return backend
+
+
+def _numpy_clouds(t: torch.Tensor) -> np.ndarray:
+    """(..., P, 3) tensor -> (C, P, 3) float32 / float64 numpy array on the CPU."""
+    if t.dtype not in (torch.float32, torch.float64):
+        t = t.float()
+    return t.detach().cpu().reshape(-1, t.shape[-2], 3).numpy()
+
+
+def chamfer_distance(x, y, *, max_elements: Optional[int] = None, backend: str = "auto") -> torch.Tensor:
     """PointFlow Chamfer distance of B cloud pairs.
 
     ``CD(x, y) = mean_i min_j |x_i - y_j|^2 + mean_j min_i |x_i - y_j|^2`` (squared distances, the two
@@ -136,7 +162,10 @@ def chamfer_distance(x, y, *, max_elements: Optional[int] = None) -> torch.Tenso
     Args:
         x: (B, P, 3) float tensor (or array).
         y: (B, Q, 3) float tensor (or array), same B, same device as ``x``.
-        max_elements: most distance entries held at once (memory bound); default 2**17 on CPU, 2**28 on GPU.
+        max_elements: most distance entries held at once by the ``matmul`` backend (memory bound); default
+            2**17 on CPU, 2**28 on GPU.
+        backend: ``"auto"`` (``kdtree`` on the CPU, ``matmul`` on CUDA), ``"kdtree"`` (exact pruned search,
+            `fourd.ops.chamfer`) or ``"matmul"`` (tiled brute force, any torch device).
 
     Returns:
         (B,) tensor in the dtype (float32 or float64) and on the device of the inputs.
@@ -152,43 +181,86 @@ def chamfer_distance(x, y, *, max_elements: Optional[int] = None) -> torch.Tenso
     x = x.to(dtype)
     if x.shape[0] == 0:
         return torch.zeros(0, dtype=dtype, device=x.device)
+    if _resolve_backend(backend, x.device) == "kdtree":
+        from fourd.ops.chamfer import chamfer_pairs, prepare_clouds
+
+        idx = np.arange(x.shape[0])
+        cd = chamfer_pairs(prepare_clouds(_numpy_clouds(x)), prepare_clouds(_numpy_clouds(y)), idx, idx)
+        return torch.from_numpy(cd).to(dtype)
     return _frame_pair_chamfer(x, y, max_elements or _default_max_elements(x.device))
 
 
-def _pair_distances(
-    a: torch.Tensor,
-    b: torch.Tensor,
-    ii: torch.Tensor,
-    jj: torch.Tensor,
-    *,
-    chunk_size: int,
-    max_elements: int,
-    device: torch.device,
-    progress: bool,
-    desc: str,
-) -> torch.Tensor:
-    """4D distance of the sequence pairs (a[ii[k]], b[jj[k]]): (K,) float64 on CPU."""
-    T = a.shape[1]
-    out = torch.empty(len(ii), dtype=torch.float64)
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
+class _SequenceDistances:
+    """4D distances of sequence pairs, ``mean_t CD(a[i, t], b[j, t])``, with one backend; each set is prepared
+    once (`prepare`) and then paired with any other (`cross`, `within`)."""
 
-        bar = tqdm(total=len(ii), desc=desc, unit="pair", leave=False)
-    try:
-        for k0 in range(0, len(ii), chunk_size):
-            i = ii[k0 : k0 + chunk_size]
-            j = jj[k0 : k0 + chunk_size]
-            x = a[i].to(device, non_blocking=True).reshape(len(i) * T, a.shape[2], 3)  # (n*T, P, 3)
-            y = b[j].to(device, non_blocking=True).reshape(len(j) * T, b.shape[2], 3)  # (n*T, Q, 3)
-            cd = _frame_pair_chamfer(x, y, max_elements).reshape(len(i), T)  # (n, T)
-            out[k0 : k0 + len(i)] = cd.mean(dim=1).double().cpu()
+    def __init__(self, *, backend: str, chunk_size: Optional[int], max_elements: Optional[int], device,
+                 progress: bool):
+        self.device = _default_device(device)
+        self.backend = _resolve_backend(backend, self.device)
+        if chunk_size is None:
+            chunk_size = 256 if self.backend == "kdtree" else (64 if self.device.type == "cuda" else 4)
+        if chunk_size < 1:
+            raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
+        self.chunk_size = chunk_size
+        self.max_elements = max_elements or _default_max_elements(self.device)
+        self.progress = progress
+
+    def prepare(self, a: torch.Tensor):
+        """a (S, T, P, 3) -> what `cross` / `within` take."""
+        if self.backend == "kdtree":
+            from fourd.ops.chamfer import prepare_clouds
+
+            return a.shape[:2], prepare_clouds(_numpy_clouds(a))
+        return a.shape[:2], a
+
+    def _pairs(self, pa, pb, ii: torch.Tensor, jj: torch.Tensor, desc: str) -> torch.Tensor:
+        """(K,) float64 4D distances of the pairs (a[ii[k]], b[jj[k]])."""
+        (_, T), a = pa
+        _, b = pb
+        out = torch.empty(len(ii), dtype=torch.float64)
+        bar = None
+        if self.progress:
+            from tqdm.auto import tqdm
+
+            bar = tqdm(total=len(ii), desc=desc, unit="pair", leave=False)
+        try:
+            for k0 in range(0, len(ii), self.chunk_size):
+                i, j = ii[k0 : k0 + self.chunk_size], jj[k0 : k0 + self.chunk_size]
+                if self.backend == "kdtree":
+                    from fourd.ops.chamfer import chamfer_pairs
+
+                    t = np.arange(T)
+                    fi = (i.numpy()[:, None] * T + t).reshape(-1)  # frame pairs matched by index
+                    fj = (j.numpy()[:, None] * T + t).reshape(-1)
+                    cd = torch.from_numpy(chamfer_pairs(a, b, fi, fj)).reshape(len(i), T)
+                else:
+                    x = a[i].to(self.device, non_blocking=True).reshape(len(i) * T, a.shape[2], 3)  # (n*T, P, 3)
+                    y = b[j].to(self.device, non_blocking=True).reshape(len(j) * T, b.shape[2], 3)  # (n*T, Q, 3)
+                    cd = _frame_pair_chamfer(x, y, self.max_elements).reshape(len(i), T)  # (n, T)
+                out[k0 : k0 + len(i)] = cd.mean(dim=1).double().cpu()
+                if bar is not None:
+                    bar.update(len(i))
+        finally:
             if bar is not None:
-                bar.update(len(i))
-    finally:
-        if bar is not None:
-            bar.close()
-    return out
+                bar.close()
+        return out
+
+    def cross(self, pa, pb, desc: str = "chamfer pairs") -> torch.Tensor:
+        """(S, R) float64: every sequence of ``pa`` against every sequence of ``pb``."""
+        S, R = pa[0][0], pb[0][0]
+        ii, jj = torch.meshgrid(torch.arange(S), torch.arange(R), indexing="ij")
+        return self._pairs(pa, pb, ii.reshape(-1), jj.reshape(-1), desc).reshape(S, R)
+
+    def within(self, pa, desc: str = "chamfer self pairs") -> torch.Tensor:
+        """(S, S) float64 symmetric matrix; only the pairs above the diagonal are computed, the diagonal is 0."""
+        S = pa[0][0]
+        ii, jj = torch.triu_indices(S, S, offset=1)
+        d = self._pairs(pa, pa, ii, jj, desc)
+        out = torch.zeros(S, S, dtype=torch.float64)
+        out[ii, jj] = d
+        out[jj, ii] = d
+        return out
 
 
 def _check_sets(a, b, a_name: str, b_name: str):
@@ -204,15 +276,6 @@ def _check_sets(a, b, a_name: str, b_name: str):
     return a.to(dtype), b.to(dtype)
 
 
-def _resolve(chunk_size, max_elements, device):
-    device = _default_device(device)
-    if chunk_size is None:
-        chunk_size = 64 if device.type == "cuda" else 4
-    if chunk_size < 1:
-        raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
-    return chunk_size, max_elements or _default_max_elements(device), device
-
-
 def pairwise_chamfer(
     a,
     b,
@@ -221,6 +284,7 @@ def pairwise_chamfer(
     max_elements: Optional[int] = None,
     device=None,
     progress: bool = True,
+    backend: str = "auto",
 ) -> torch.Tensor:
     """4D Chamfer distance between every sequence of ``a`` and every sequence of ``b``.
 
@@ -229,23 +293,19 @@ def pairwise_chamfer(
     Args:
         a: (S, T, P, 3) float tensor (or array), kept where it is; chunks are moved to ``device``.
         b: (R, T, Q, 3) float tensor (or array), same T.
-        chunk_size: sequence pairs per batch (default 4 on CPU, 64 on GPU).
-        max_elements: most distance entries held at once per batch (default 2**17 on CPU, 2**28 on GPU).
+        chunk_size: sequence pairs per batch (default 256 for ``kdtree``; ``matmul``: 4 on CPU, 64 on GPU).
+        max_elements: most distance entries held at once per ``matmul`` batch (default 2**17 on CPU, 2**28 on GPU).
         device: where the distances are computed; default CUDA when available, else CPU.
         progress: show a tqdm progress bar.
+        backend: as in :func:`chamfer_distance` (``auto``: ``kdtree`` on the CPU, ``matmul`` on CUDA).
 
     Returns:
         (S, R) float64 tensor on the CPU.
     """
     a, b = _check_sets(a, b, "a", "b")
-    chunk_size, max_elements, device = _resolve(chunk_size, max_elements, device)
-    S, R = a.shape[0], b.shape[0]
-    ii, jj = torch.meshgrid(torch.arange(S), torch.arange(R), indexing="ij")
-    d = _pair_distances(
-        a, b, ii.reshape(-1), jj.reshape(-1), chunk_size=chunk_size, max_elements=max_elements,
-        device=device, progress=progress, desc="chamfer pairs",
-    )
-    return d.reshape(S, R)
+    dist = _SequenceDistances(backend=backend, chunk_size=chunk_size, max_elements=max_elements, device=device,
+                              progress=progress)
+    return dist.cross(dist.prepare(a), dist.prepare(b))
 
 
 def self_pairwise_chamfer(
@@ -255,6 +315,7 @@ def self_pairwise_chamfer(
     max_elements: Optional[int] = None,
     device=None,
     progress: bool = True,
+    backend: str = "auto",
 ) -> torch.Tensor:
     """Symmetric 4D Chamfer distance matrix of one set: a (S, T, P, 3) -> (S, S) float64 on the CPU.
 
@@ -262,17 +323,9 @@ def self_pairwise_chamfer(
     Options as in :func:`pairwise_chamfer`.
     """
     a, _ = _check_sets(a, a, "a", "a")
-    chunk_size, max_elements, device = _resolve(chunk_size, max_elements, device)
-    S = a.shape[0]
-    ii, jj = torch.triu_indices(S, S, offset=1)
-    d = _pair_distances(
-        a, a, ii, jj, chunk_size=chunk_size, max_elements=max_elements, device=device,
-        progress=progress, desc="chamfer self pairs",
-    )
-    out = torch.zeros(S, S, dtype=torch.float64)
-    out[ii, jj] = d
-    out[jj, ii] = d
-    return out
+    dist = _SequenceDistances(backend=backend, chunk_size=chunk_size, max_elements=max_elements, device=device,
+                              progress=progress)
+    return dist.within(dist.prepare(a))
 
 
 def normalize_sequences(points, mode: str = "paper", *, eps: float = 1e-12) -> torch.Tensor:
@@ -352,6 +405,55 @@ def metrics_from_distances(d_sr, d_ss, d_rr) -> dict:
     return {"mmd": float(mmd), "cov": float(cov), "1nna": float(one_nna)}
 
 
+MEMORISATION_QUANTILES = (0.0, 0.05, 0.25, 0.5, 0.75, 0.95, 1.0)
+
+
+def memorisation_report(d_st, d_rt, train_names: Optional[Sequence[str]] = None) -> dict:
+    """Whether samples are new shapes or copies: each sample's nearest training sequence against the
+    test split's own nearest-training distances.
+
+    Args:
+        d_st: (S, N) 4D distances from each sample to each training sequence.
+        d_rt: (R, N) 4D distances from each test (reference) sequence to each training sequence.
+        train_names: N names of the training sequences (default their indices as strings).
+
+    Returns:
+        dict: ``nearest_train_index`` / ``nearest_train_name`` / ``nearest_train_distance`` (S lists, ties to
+        the lowest index), ``reference_nearest_train_name`` / ``reference_nearest_train_distance`` (R lists),
+        ``sample_quantiles`` and ``reference_quantiles`` (the distances at :data:`MEMORISATION_QUANTILES`,
+        keyed ``"q0.05"`` ...), and ``fraction_below_reference_min``: the fraction of samples nearer to a
+        training sequence than any test sequence is (copies show up here; held-out data scores 0).
+    """
+    d_st = torch.as_tensor(d_st, dtype=torch.float64).cpu()
+    d_rt = torch.as_tensor(d_rt, dtype=torch.float64).cpu()
+    if d_st.ndim != 2 or d_rt.ndim != 2 or d_st.shape[1] != d_rt.shape[1] or d_st.shape[1] == 0:
+        raise ValueError(f"d_st (S, N) and d_rt (R, N) need the same N > 0, got {tuple(d_st.shape)} and "
+                         f"{tuple(d_rt.shape)}")
+    if d_st.shape[0] == 0 or d_rt.shape[0] == 0:
+        raise ValueError(f"need at least one sample and one reference, got {tuple(d_st.shape)}, {tuple(d_rt.shape)}")
+    N = d_st.shape[1]
+    names = [str(n) for n in train_names] if train_names is not None else [str(i) for i in range(N)]
+    if len(names) != N:
+        raise ValueError(f"train_names must have N = {N} entries, got {len(names)}")
+    s_dist, s_idx = d_st.min(dim=1)
+    r_dist, r_idx = d_rt.min(dim=1)
+    q = torch.tensor(MEMORISATION_QUANTILES, dtype=torch.float64)
+
+    def quantiles(d):
+        return {f"q{float(k):g}": float(v) for k, v in zip(q, torch.quantile(d, q))}
+
+    return {
+        "nearest_train_index": s_idx.tolist(),
+        "nearest_train_name": [names[i] for i in s_idx.tolist()],
+        "nearest_train_distance": s_dist.tolist(),
+        "reference_nearest_train_name": [names[i] for i in r_idx.tolist()],
+        "reference_nearest_train_distance": r_dist.tolist(),
+        "sample_quantiles": quantiles(s_dist),
+        "reference_quantiles": quantiles(r_dist),
+        "fraction_below_reference_min": float((s_dist < r_dist.min()).double().mean()),
+    }
+
+
 def generation_metrics(
     samples,
     refs,
@@ -361,28 +463,41 @@ def generation_metrics(
     max_elements: Optional[int] = None,
     device=None,
     progress: bool = True,
+    backend: str = "auto",
+    train=None,
+    train_names: Optional[Sequence[str]] = None,
 ) -> dict:
-    """MMD / COV / 1-NNA of generated sequences against reference sequences (paper Table 1).
+    """MMD / COV / 1-NNA of generated sequences against reference sequences (paper Table 1), and optionally the
+    memorisation check against the training sequences.
 
     Args:
         samples: (S, T, P, 3) float point clouds of the generated sequences (2,048 points per frame in the
             paper; see :func:`sample_sequence_points`).
         refs: (R, T, Q, 3) float point clouds of the reference sequences, same T.
         normalization: ``"paper"`` (default), ``"hyperdiffusion"`` or ``"none"``; see
-            :func:`normalize_sequences`.
-        chunk_size, max_elements, device, progress: as in :func:`pairwise_chamfer`.
+            :func:`normalize_sequences`. Applied to the training sequences too.
+        chunk_size, max_elements, device, progress, backend: as in :func:`pairwise_chamfer`.
+        train: optional (N, T, Q', 3) float point clouds of the training sequences: adds ``memorisation``.
+        train_names: N names of the training sequences (for the report).
 
     Returns:
-        dict of floats: ``mmd`` (raw 4D Chamfer units, not scaled), ``cov`` and ``1nna`` (fractions).
+        dict: ``mmd`` (raw 4D Chamfer units, not scaled), ``cov`` and ``1nna`` (fractions), floats; with
+        ``train``, also ``memorisation`` (:func:`memorisation_report`).
     """
     samples, refs = _check_sets(samples, refs, "samples", "refs")
     samples = normalize_sequences(samples, normalization)
     refs = normalize_sequences(refs, normalization)
-    opts = dict(chunk_size=chunk_size, max_elements=max_elements, device=device, progress=progress)
-    d_sr = pairwise_chamfer(samples, refs, **opts)
-    d_ss = self_pairwise_chamfer(samples, **opts)
-    d_rr = self_pairwise_chamfer(refs, **opts)
-    return metrics_from_distances(d_sr, d_ss, d_rr)
+    dist = _SequenceDistances(backend=backend, chunk_size=chunk_size, max_elements=max_elements, device=device,
+                              progress=progress)
+    ps, pr = dist.prepare(samples), dist.prepare(refs)
+    out = metrics_from_distances(dist.cross(ps, pr), dist.within(ps, "chamfer sample pairs"),
+                                 dist.within(pr, "chamfer reference pairs"))
+    if train is not None:
+        train, _ = _check_sets(train, refs, "train", "refs")
+        pt = dist.prepare(normalize_sequences(train.to(refs.dtype), normalization))
+        out["memorisation"] = memorisation_report(dist.cross(ps, pt, "chamfer sample-train pairs"),
+                                                  dist.cross(pr, pt, "chamfer reference-train pairs"), train_names)
+    return out
 
 
 def sample_sequence_points(
