@@ -182,6 +182,44 @@ def test_resume_after_crash(reference, meshes, tmp_path):
         evaluate_generation(ReplayModule(meshes), reference, out_dir=tmp_path / "run", **dict(OPTS, num_points=32))
 
 
+def test_memorisation_check_names_copied_training_items(reference, meshes, tmp_path):
+    """Samples that decode to training sequences (here the split doubles as the training set, reversed): each
+    sample's nearest training sequence is the one it copies, by name, at the twins' point-sampling distance, far
+    below the distance to any other training sequence; a preview row is written per sample."""
+    R = len(reference)
+    module = ReplayModule(meshes[::-1])  # sample i copies training item R-1-i
+    res = evaluate_generation(module, reference, out_dir=tmp_path, train=reference, memorisation_previews=2,
+                              **dict(OPTS, num_points=256))
+    report = json.loads((tmp_path / "memorisation.json").read_text())
+    names = [str(n) for n in reference.names]
+    assert [r["nearest_train"] for r in report["samples"]] == names[::-1]
+    assert [r["sample"] for r in report["samples"]] == list(range(R))
+    # the test split's own nearest-training distances: the reference here IS the training set, so each is nearest to
+    # its own twin (other surface points: sampling noise, as the samples')
+    assert report["reference_nearest_train_name"] == names
+    # distances: the obviously-right matrix from the saved points, under the same normalisation
+    from fourd.eval.metrics import normalize_sequences, pairwise_chamfer
+
+    pts = load_scored_points(tmp_path)["points"]
+    train_pts = np.stack([np.load(tmp_path / "train" / f"train_{j:05d}.npz")["points"] for j in range(R)])
+    d = pairwise_chamfer(normalize_sequences(pts), normalize_sequences(train_pts), progress=False).numpy()
+    np.testing.assert_allclose(report["nearest_train_distance"], d.min(axis=1), rtol=1e-9)
+    twin = d[np.arange(R), np.arange(R)[::-1]]
+    off = d.copy()
+    off[np.arange(R), np.arange(R)[::-1]] = np.inf
+    assert np.all(twin < off.min(axis=1))
+    saved = json.loads((tmp_path / "metrics.json").read_text())
+    assert saved["memorisation"]["fraction_below_reference_min"] == res["memorisation"]["fraction_below_reference_min"]
+    pngs = sorted(p.name for p in (tmp_path / "memorisation").glob("*.png"))
+    assert pngs == ["sample_00000.png", "sample_00001.png"]
+    import imageio.v3 as iio
+
+    img = iio.imread(tmp_path / "memorisation" / "sample_00000.png")
+    assert img.ndim == 3 and img.shape[0] > img.shape[1] / 6 * 2 * 0.9  # two rows of frames
+    with pytest.raises(ValueError, match="training split is empty"):
+        evaluate_generation(module, reference, out_dir=tmp_path / "x", train=[], **OPTS)
+
+
 def test_bad_arguments(reference, meshes, tmp_path):
     with pytest.raises(ValueError, match="normalization"):
         evaluate_generation(ReplayModule(meshes), reference, out_dir=tmp_path, normalization="pointflow", **OPTS)

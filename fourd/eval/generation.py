@@ -9,6 +9,10 @@ Protocol (:func:`evaluate_generation`)
     3. Sample ``num_points`` area-uniform surface points on every frame of every generated and every
        reference sequence (:func:`fourd.eval.metrics.sample_sequence_points`) and compute MMD / COV / 1-NNA
        (:func:`fourd.eval.metrics.generation_metrics`) under the chosen normalisation.
+    4. With ``train`` (the training split): the memorisation check. The same points are sampled on every training
+       sequence; each sample's nearest training sequence (name, 4D distance) is reported beside the test split's
+       own nearest-training distances (:func:`fourd.eval.metrics.memorisation_report`), and a preview row puts
+       each sample next to its nearest training sequence.
 
 Failures
     A latent whose SDF has no zero level set decodes to no surface (``decode`` raises ``ValueError``). It
@@ -26,7 +30,10 @@ Outputs in ``out_dir`` (each written atomically as soon as it is finished)
                                 (and ``vertices`` (T, N, 3) / ``faces`` (F, 3) with ``save_meshes``);
     ``references/ref_<j>.npz``  per reference: ``name``, ``points`` (T, P, 3) float32, ``frames`` (T,);
     ``metrics.json``, ``table1.md``, ``tensorboard/`` (tags ``test/mmd``, ``test/cov``, ``test/1nna``,
-    ``test/time_per_sample``).
+    ``test/time_per_sample``);
+    with ``train``: ``train/train_<j>.npz`` (the training points, as the references), ``memorisation.json``
+    (the report; its summary also in ``metrics.json``) and ``memorisation/sample_<i>.png`` (a sample above its
+    nearest training sequence, for the first ``memorisation_previews`` scored samples).
     A rerun with the same ``out_dir`` reuses every finished sample and reference file (resume after a crash).
 """
 
@@ -97,17 +104,19 @@ def _check_settings(out_dir: Path, settings: dict) -> None:
 
 
 def _reference_points(reference, out_dir: Path, *, num_frames: int, num_points: int, seed: int,
-                      progress: bool) -> np.ndarray:
-    """(R, T, P, 3) float32 surface points of every reference, one cached file per reference."""
+                      progress: bool, kind: str = "ref") -> np.ndarray:
+    """(R, T, P, 3) float32 surface points of every reference (kind "ref", in ``references/``) or training sequence
+    (kind "train", in ``train/``), one cached file per sequence."""
     out = np.empty((len(reference), num_frames, num_points, 3), dtype=np.float32)
+    folder, stream = {"ref": ("references", 1), "train": ("train", 3)}[kind]
     it = range(len(reference))
     if progress:
         from tqdm.auto import tqdm
 
-        it = tqdm(it, desc="reference points", unit="seq", leave=False)
+        it = tqdm(it, desc=f"{folder} points", unit="seq", leave=False)
     for j in it:
         name = str(reference.names[j]) if hasattr(reference, "names") else str(j)
-        file = out_dir / "references" / f"ref_{j:05d}.npz"
+        file = out_dir / folder / f"{kind}_{j:05d}.npz"
         cached = _load_npz(file)
         if cached is not None and str(cached["name"]) == name and cached["points"].shape == out.shape[1:]:
             out[j] = cached["points"]
@@ -115,7 +124,7 @@ def _reference_points(reference, out_dir: Path, *, num_frames: int, num_points: 
         seq = reference.get_mesh(j)
         frames = reference_frames(seq.num_frames, num_frames)
         pts = sample_sequence_points(seq.vertices[frames], seq.faces, num_points,
-                                     rng=np.random.default_rng([seed, 1, j]))
+                                     rng=np.random.default_rng([seed, stream, j]))
         _save_npz(file, name=np.array(name), points=pts, frames=frames)
         out[j] = pts
     return out
@@ -161,6 +170,31 @@ def load_scored_points(out_dir) -> Dict[str, np.ndarray]:
             "indices": np.asarray(idx, np.int64), "failed": np.asarray(failed, np.int64)}
 
 
+def _write_memorisation(out_dir: Path, report: dict, scored: np.ndarray, train, *, previews: int) -> dict:
+    """memorisation.json (per sample: index, nearest training name and distance) and the preview rows; returns
+    the summary for metrics.json and the paths."""
+    from fourd.data.formats import MeshSequence
+    from fourd.io.preview import save_comparison
+
+    per_sample = [{"sample": int(i), "nearest_train": name, "distance": d}
+                  for i, name, d in zip(scored, report["nearest_train_name"], report["nearest_train_distance"])]
+    file = out_dir / "memorisation.json"
+    _write_json(file, dict(report, samples=per_sample))
+    folder = out_dir / "memorisation"
+    for k in range(min(previews, len(scored))):
+        i = int(scored[k])
+        d = _load_npz(out_dir / "samples" / f"sample_{i:05d}.npz")
+        sample = MeshSequence(d["vertices"], d["faces"]) if "vertices" in d else d["points"]
+        j = int(report["nearest_train_index"][k])
+        save_comparison(folder / f"sample_{i:05d}.png", [
+            (f"sample {i}", sample),
+            (f"nearest training sequence: {report['nearest_train_name'][k]} "
+             f"(4D distance {report['nearest_train_distance'][k]:.4g})", train.get_mesh(j)),
+        ])
+    summary = {k: report[k] for k in ("sample_quantiles", "reference_quantiles", "fraction_below_reference_min")}
+    return {"memorisation": summary, "memorisation_report": str(file), "memorisation_previews": str(folder)}
+
+
 def evaluate_generation(
     module,
     reference,
@@ -181,6 +215,9 @@ def evaluate_generation(
     seed: int = 0,
     progress: bool = True,
     method_name: str = "Ours",
+    backend: str = "auto",
+    train=None,
+    memorisation_previews: int = 8,
 ) -> dict:
     """Paper Table 1 for one stage-2 model: MMD / COV / 1-NNA of generated sequences against ``reference``.
 
@@ -199,7 +236,7 @@ def evaluate_generation(
         resolution, method: mesh extraction grid and method of the frame-0 extraction.
         normalization: ``"paper"`` (default), ``"hyperdiffusion"`` or ``"none"``
             (`fourd.eval.metrics.normalize_sequences`).
-        chunk_size, max_elements: tiling of the distance computation (`fourd.eval.metrics.pairwise_chamfer`).
+        chunk_size, max_elements, backend: the distance computation (`fourd.eval.metrics.pairwise_chamfer`).
         sample_batch_size: latents drawn per ``module.sample`` call.
         sampler: overrides of the module's sampler settings (``{"name", "steps", "eta", "guidance_scale"}``).
         save_meshes: also store each decoded sequence's vertices and faces in its sample file.
@@ -207,12 +244,15 @@ def evaluate_generation(
         seed: seeds the latents and the surface sampling.
         progress: tqdm progress bars.
         method_name: the row name in ``table1.md``.
+        train: optional training split (same interface as ``reference``): adds the memorisation check.
+        memorisation_previews: preview PNGs written for the first this many scored samples (0: none).
 
     Returns:
         dict: ``mmd`` (raw 4D Chamfer units), ``cov``, ``1nna`` (fractions; None when no sample decoded),
         ``time_mean``, ``time_std`` (seconds per sample, mesh extraction + skinning), ``num_samples``,
         ``num_scored``, ``num_refs``, ``failures``, ``failed_indices``, ``normalization``, ``status``, and the
-        paths ``metrics``, ``table``, ``tensorboard``.
+        paths ``metrics``, ``table``, ``tensorboard``; with ``train``, ``memorisation`` (the summary: quantiles and
+        ``fraction_below_reference_min``) and the paths ``memorisation_report`` and ``memorisation_previews``.
     """
     if normalization not in NORMALIZATIONS:
         raise ValueError(f"normalization must be one of {NORMALIZATIONS}, got {normalization!r}")
@@ -224,6 +264,10 @@ def evaluate_generation(
         raise ValueError(f"num_points must be >= 1, got {num_points}")
     if sample_batch_size < 1:
         raise ValueError(f"sample_batch_size must be >= 1, got {sample_batch_size}")
+    if train is not None and len(train) == 0:
+        raise ValueError("train: the training split is empty; nothing to check memorisation against")
+    if memorisation_previews < 0:
+        raise ValueError(f"memorisation_previews must be >= 0, got {memorisation_previews}")
     device = torch.device(device) if device is not None else torch.device("cuda" if torch.cuda.is_available() else "cpu")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -248,6 +292,8 @@ def evaluate_generation(
 
     ref_points = _reference_points(reference, out_dir, num_frames=T, num_points=num_points, seed=seed,
                                    progress=progress)
+    train_points = None if train is None else _reference_points(
+        train, out_dir, num_frames=T, num_points=num_points, seed=seed, progress=progress, kind="train")
     with torch.inference_mode():
         z = _latents(module, out_dir, S, batch_size=sample_batch_size, seed=seed, condition=condition, sampler=sampler)
         if hasattr(module, "stage1_nets"):
@@ -289,8 +335,13 @@ def evaluate_generation(
               "num_points": num_points, "failures": len(failed), "failed_indices": failed,
               "normalization": normalization, "resolution": resolution}
     if len(scored):
+        train_names = None if train is None else [str(n) for n in getattr(train, "names", range(len(train)))]
         result.update(generation_metrics(gen_points, ref_points, normalization=normalization, chunk_size=chunk_size,
-                                         max_elements=max_elements, device=device, progress=progress))
+                                         max_elements=max_elements, device=device, progress=progress,
+                                         backend=backend, train=train_points, train_names=train_names))
+        if train is not None:
+            result.update(_write_memorisation(out_dir, result.pop("memorisation"), scored, train,
+                                              previews=memorisation_previews))
         result["status"] = "ok" if not failed else (
             f"{len(failed)} of {S} samples decoded no surface and are excluded from the metrics")
     else:

@@ -1,4 +1,5 @@
-"""``command=generation_metrics``: the paper's Table 1 (MMD / COV / 1-NNA and Time) for a diffusion checkpoint."""
+"""``command=generation_metrics``: the paper's Table 1 (MMD / COV / 1-NNA and Time) for a diffusion checkpoint, and
+the memorisation check against the training split."""
 
 from __future__ import annotations
 
@@ -31,7 +32,14 @@ def run(cfg, run_dir: Path) -> dict:
                              "use command.reference_dataset=config with dataset=...")
     else:
         dataset = cfg.dataset
-    reference = FourDDataModule(dataset, seed=cfg.seed, progress=bool(c.progress)).dataset(c.split)
+    data = FourDDataModule(dataset, seed=cfg.seed, progress=bool(c.progress))
+    reference = data.dataset(c.split)
+    train = None
+    if c.memorisation_split is not None:
+        if c.memorisation_split == c.split:
+            raise ValueError(f"command.memorisation_split must differ from command.split ({c.split!r}): the check "
+                             "compares samples with the training sequences, against the test split's own distances")
+        train = data.dataset(c.memorisation_split)
     sampler = {k: v for k, v in OmegaConf.to_container(c.sampler, resolve=True).items() if v is not None} \
         if c.sampler is not None else {}
     result = evaluate_generation(
@@ -39,7 +47,8 @@ def run(cfg, run_dir: Path) -> dict:
         num_points=int(c.num_points), num_frames=c.num_frames, resolution=int(c.resolution), method=c.method,
         normalization=c.normalization, chunk_size=c.chunk_size, max_elements=c.max_elements,
         sample_batch_size=int(c.sample_batch_size), sampler=sampler, save_meshes=bool(c.save_meshes),
-        device=device, seed=int(c.seed), progress=bool(c.progress),
+        device=device, seed=int(c.seed), progress=bool(c.progress), backend=c.backend, train=train,
+        memorisation_previews=int(c.memorisation_previews),
     )
     result["checkpoint"] = module.checkpoint_path
     result["split"] = c.split
