@@ -168,6 +168,45 @@ def test_finished_items_survive_a_crash(completion_stage1, tmp_path, monkeypatch
     assert not (tmp_path / "metrics.json").exists()
 
 
+def test_rerun_resumes_from_items_jsonl(completion_stage1, tmp_path, monkeypatch):
+    """A rerun into the same folder computes only the items not in items.jsonl; a half-written last line is
+    dropped and that item recomputed; other settings are refused; resume=False recomputes everything."""
+    s = completion_stage1
+    ds = s["dm"].dataset("train")
+    opts = dict(resolution=RES, num_surface_points=200, out_dir=tmp_path, save_previews=1, seed=1)
+    first = evaluate_completion(s["sdf"], s["dfm"], ds, max_items=2, **opts)
+    rows2 = (tmp_path / "items.jsonl").read_text().splitlines()
+    real, computed = complete_mod.complete, []
+
+    def counting(sdf_net, dfm_net, inputs, **kw):
+        computed.append(inputs.clone())
+        return real(sdf_net, dfm_net, inputs, **kw)
+
+    def done_names():
+        return [ds.names.index(n) for n in (json.loads(x)["name"] for x in
+                                            (tmp_path / "items.jsonl").read_text().splitlines())]
+
+    monkeypatch.setattr(complete_mod, "complete", counting)
+    again = evaluate_completion(s["sdf"], s["dfm"], ds, max_items=3, **opts)
+    assert len(computed) == 1  # items 0 and 1 were done
+    torch.testing.assert_close(computed[0], torch.as_tensor(ds.get_arrays(2)["input_points"]))
+    lines = (tmp_path / "items.jsonl").read_text().splitlines()
+    assert lines[:2] == rows2 and done_names() == [0, 1, 2]
+    assert again["previews"] == first["previews"]  # the earlier preview is reported, not redrawn
+    # a half-written last line: that item (and only it) is computed again, with the same numbers
+    (tmp_path / "items.jsonl").write_text(lines[0] + "\n" + lines[1] + "\n" + lines[2][: len(lines[2]) // 2])
+    computed.clear()
+    healed = evaluate_completion(s["sdf"], s["dfm"], ds, max_items=3, **opts)
+    assert len(computed) == 1 and done_names() == [0, 1, 2]
+    assert (tmp_path / "items.jsonl").read_text().splitlines() == lines
+    assert healed["metrics"] == again["metrics"]
+    with pytest.raises(ValueError, match="other settings"):
+        evaluate_completion(s["sdf"], s["dfm"], ds, max_items=3, **dict(opts, num_surface_points=100))
+    computed.clear()
+    evaluate_completion(s["sdf"], s["dfm"], ds, max_items=3, resume=False, **opts)
+    assert len(computed) == 3
+
+
 def test_empty_surface_recorded_or_raised(completion_stage1, tmp_path, monkeypatch):
     s = completion_stage1
     ds = s["dm"].dataset("train")
@@ -195,7 +234,7 @@ def test_summarize_rows_means():
     assert m["iou_per_frame"] == pytest.approx([0.7, 0.8])
 
 
-def test_completion_command(completion_stage1, compose, tmp_path):
+def test_completion_command(completion_stage1, compose, tmp_path, monkeypatch):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     from fourd.pipeline.commands import run_command
@@ -216,3 +255,15 @@ def test_completion_command(completion_stage1, compose, tmp_path):
     tags = set(acc.Tags()["scalars"])
     assert {"test/iou", "test/chamfer_l1", "test/correspondence"} <= tags
     assert acc.Scalars("test/iou")[0].value == pytest.approx(metrics["iou"], rel=1e-6)
+    # evaluate.py command=completion command.out=<that folder> resumes: nothing is completed again
+    def fail(*args, **kwargs):
+        raise AssertionError("a finished item was completed again")
+
+    monkeypatch.setattr(complete_mod, "complete", fail)
+    cfg2 = compose("evaluate", ["command=completion", f"command.sdf={s['sdf_path']}",
+                                f"command.deformation={s['dfm_path']}", "command.split=train",
+                                f"command.resolution={RES}", "command.num_surface_points=300", "command.max_items=2",
+                                "command.previews=1", f"command.out={tmp_path / 'run'}", f"output_dir={tmp_path}"]
+                   + s["data"])
+    rerun = run_command(cfg2, tmp_path / "rerun")
+    assert rerun["iou"] == result["iou"] and rerun["num_items"] == 2

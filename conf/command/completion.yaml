@@ -1,7 +1,7 @@
 # 4D point-cloud-sequence completion (paper Table 2; Occupancy Flow / CaDeX protocol) with checkpoints trained
 # with task=completion:  python evaluate.py command=completion command.sdf=<run> command.deformation=<run> \
 #                          dataset=synthetic_humans task=completion
-# Writes items.jsonl (per item, as they finish), metrics.json, table2.md, previews/ and tensorboard/.
+# Writes items.jsonl (per item, as they finish), metrics.json, table2.md, previews/ and tensorboard/ to command.out.
 name: completion
 sdf: ???              # stage-1 SDF run folder or .ckpt (trained with task=completion)
 deformation: ???      # stage-1 deformation run folder or .ckpt (trained with task=completion)
@@ -20,3 +20,5 @@ previews: 2           # PNG previews (input points / completed / ground truth) o
 preview_frames: 6
 device: cpu
 method_name: Ours (fourd)
+out: null             # output folder; null: the run folder. A folder of an earlier run resumes it (see resume)
+resume: true          # skip items already in out/items.jsonl (same settings required); false recomputes every item

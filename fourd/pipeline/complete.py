@@ -130,6 +130,36 @@ def _write_rows(path: Path, rows) -> None:
         tmp.write_text("".join(json.dumps(r) + "\n" for r in rows))
 
 
+def _read_rows(path: Path) -> list:
+    """The rows of an earlier run's ``items.jsonl``. A line that does not parse as one JSON object with a ``name``
+    (a half-written last line) is dropped with a warning; its item is computed again."""
+    rows = []
+    if not path.is_file():
+        return rows
+    for k, line in enumerate(path.read_text().splitlines()):
+        try:
+            row = json.loads(line)
+            if not isinstance(row, dict) or "name" not in row:
+                raise ValueError("not an item row")
+        except ValueError:
+            log.warning("%s line %d is not a complete item row (a half-written line?): that item is recomputed",
+                        path, k + 1)
+            continue
+        rows.append(row)
+    return rows
+
+
+def _check_settings(path: Path, settings: dict) -> None:
+    """Refuse to resume ``path``'s folder with other settings than those it was written with."""
+    if path.is_file():
+        old = json.loads(path.read_text())
+        if old != settings:
+            diff = {k: (old.get(k), settings.get(k)) for k in set(old) | set(settings) if old.get(k) != settings.get(k)}
+            raise ValueError(f"{path.parent} holds a completion evaluation with other settings (old, new): {diff}; "
+                             "use a fresh output folder, the same settings, or resume=false")
+    _write_json(path, settings)
+
+
 def summarize_rows(rows) -> dict:
     """Means of the per-item results: ``iou``, ``chamfer_l1``, ``correspondence`` (mean over completed items of
     each item's frame mean) and ``<key>_per_frame`` (mean over items, per frame index), plus ``num_items``,
@@ -149,7 +179,7 @@ def evaluate_completion(sdf_module, deformation_module, dataset, *, resolution: 
                         save_previews: int = 2, preview_frames: int = 6, preview_size: int = 160,
                         motion_centers: str = "mesh", method: str = "hierarchical", batch_points: int = 65536,
                         precision: str = "fp32", empty_surface: str = "record", seed: int = 0,
-                        method_name: str = "Ours (fourd)") -> dict:
+                        method_name: str = "Ours (fourd)", resume: bool = True) -> dict:
     """Table 2 evaluation of completion checkpoints on a `FourDDataset` split.
 
     For each item (in order, the first ``max_items``): complete from its cached ``input_points`` (T, I, 3) at its
@@ -159,7 +189,9 @@ def evaluate_completion(sdf_module, deformation_module, dataset, *, resolution: 
     Written into ``out_dir`` (each atomically):
 
     * ``items.jsonl``: one line per finished item (name, the three frame means, per-frame lists, vertex / face
-      counts), rewritten after every item, so a crash keeps everything finished before it;
+      counts), rewritten after every item, so a crash keeps everything finished before it; with ``resume`` a
+      rerun into the same folder keeps the rows already there (matched by name) and computes only the others;
+    * ``completion_config.json``: the settings; resuming a folder written with other settings is an error;
     * ``metrics.json``: :func:`summarize_rows` of all items, and ``table2.md``: `format_table2` of the means;
     * ``previews/<name>.png`` for the first ``save_previews`` completed items: rows input points, completed
       mesh, ground truth, on one camera.
@@ -171,6 +203,7 @@ def evaluate_completion(sdf_module, deformation_module, dataset, *, resolution: 
             counted in ``num_empty``) or "raise"s `EmptySurfaceError`.
         seed: seed of the surface sampling of Chamfer-L1 (one generator per item, seeded ``[seed, index]``).
         method_name: the row name in the table.
+        resume: skip the items already in ``out_dir/items.jsonl`` (their rows are kept); False recomputes all.
         Other options: :func:`complete` and `completion_metrics`.
 
     Returns:
@@ -186,12 +219,28 @@ def evaluate_completion(sdf_module, deformation_module, dataset, *, resolution: 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     items_path = out_dir / "items.jsonl"
+    settings = {"resolution": resolution, "num_surface_points": num_surface_points, "motion_centers": motion_centers,
+                "method": method, "precision": precision, "seed": seed,
+                "sdf_checkpoint": str(getattr(sdf_module, "checkpoint_path", None)),
+                "deformation_checkpoint": str(getattr(deformation_module, "checkpoint_path", None))}
+    earlier = {}
+    if resume:
+        _check_settings(out_dir / "completion_config.json", settings)
+        earlier = {r["name"]: r for r in _read_rows(items_path)}
+    else:
+        _write_json(out_dir / "completion_config.json", settings)
     sdf_net, dfm_net = sdf_module.net, deformation_module.net
     device = next(sdf_net.parameters()).device
     count = len(dataset) if max_items is None else min(max_items, len(dataset))
     rows, previews = [], []
     for i in range(count):
         name = dataset.names[i]
+        if name in earlier:  # finished in an earlier run
+            rows.append(earlier[name])
+            preview = out_dir / "previews" / f"{name}.png"
+            if "error" not in earlier[name] and len(previews) < save_previews and preview.is_file():
+                previews.append(str(preview))
+            continue
         arrays = dataset.get_arrays(i)
         gt = dataset.get_mesh(i)
         for key in ("input_points", "occupancy_points", "occupancy", "times"):

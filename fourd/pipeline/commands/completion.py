@@ -25,10 +25,10 @@ def run(cfg, run_dir: Path) -> dict:
     dataset = FourDDataModule(cfg.dataset, seed=cfg.seed).dataset(c.split)
     result = evaluate_completion(
         sdf, dfm, dataset, resolution=c.resolution, num_surface_points=c.num_surface_points, max_items=c.max_items,
-        out_dir=run_dir, save_previews=c.previews, preview_frames=c.preview_frames, motion_centers=c.motion_centers,
+        out_dir=Path(c.out) if c.out else run_dir, save_previews=c.previews, preview_frames=c.preview_frames, motion_centers=c.motion_centers,
         method=c.method, batch_points=c.batch_points, precision=c.precision, empty_surface=c.empty_surface,
-        seed=cfg.seed, method_name=c.method_name)
-    _log_tensorboard(run_dir / "tensorboard", result)
+        seed=cfg.seed, method_name=c.method_name, resume=bool(c.resume))
+    _log_tensorboard(Path(result["metrics_file"]).parent / "tensorboard", result)
     m = result["metrics"]
     return {"split": c.split, "iou": m["iou"], "chamfer_l1": m["chamfer_l1"], "correspondence": m["correspondence"],
             "num_items": m["num_items"], "num_empty": m["num_empty"], "metrics_file": result["metrics_file"],
