@@ -118,6 +118,7 @@ def _directed_sum(xp, xw, xlo, xhi, lx, yp, ylo, yhi, ly):
             cen[j] = e0 * e0 + e1 * e1 + e2 * e2
         first = np.argmin(cen)
         p0 = i * lx
+        x0, x1, x2 = xp[0, p0 : p0 + lx], xp[1, p0 : p0 + lx], xp[2, p0 : p0 + lx]  # contiguous views
         for p in range(lx):
             best[p] = np.inf
         bound = np.inf
@@ -132,10 +133,11 @@ def _directed_sum(xp, xw, xlo, xhi, lx, yp, ylo, yhi, ly):
             for q in range(q0, q0 + ly):
                 y0, y1, y2 = yp[0, q], yp[1, q], yp[2, q]
                 for p in range(lx):
-                    d0 = xp[0, p0 + p] - y0
-                    d1 = xp[1, p0 + p] - y1
-                    d2 = xp[2, p0 + p] - y2
-                    best[p] = min(best[p], d0 * d0 + d1 * d1 + d2 * d2)
+                    d0 = x0[p] - y0
+                    d1 = x1[p] - y1
+                    d2 = x2[p] - y2
+                    d = d0 * d0 + d1 * d1 + d2 * d2
+                    best[p] = d if d < best[p] else best[p]
             bound = best[0]
             for p in range(1, lx):
                 bound = max(bound, best[p])
