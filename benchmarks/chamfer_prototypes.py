@@ -1,17 +1,22 @@
-"""Exact faster Chamfer prototypes for the generation metrics (not used by the package yet).
+"""Exact Chamfer prototypes for the generation metrics, beside what the package now uses.
 
-Measures, per frame pair (2,048 vs 2,048 points), the current tiled matmul (`fourd.eval.metrics._frame_pair_chamfer`)
-against exact alternatives, checks they agree, and extrapolates to the 64 vs 64 x 16-frame job
+Measures, per frame pair (2,048 vs 2,048 points), the tiled matmul (`fourd.eval.metrics._frame_pair_chamfer`, the
+``matmul`` backend) against exact alternatives, checks they agree, and extrapolates to the 64 vs 64 x 16-frame job
 (S*R + S(S-1)/2 + R(R-1)/2 = 8,128 sequence pairs = 130,048 frame pairs):
 
-* ``tiles``: the current code with smaller tiles (``max_elements``) that stay in the 2 MiB L2 cache;
+* ``tiles``: the matmul code with smaller tiles (``max_elements``) that stay in the 2 MiB L2 cache;
 * ``kdtree``: scipy cKDTree per cloud (float64), two queries per frame pair;
-* ``blocks``: box-pruned blocks (exact). Each cloud is sorted along a Morton curve and cut into blocks of ``b``
-  points with axis-aligned boxes. For x-block i an upper bound U_i on every point's nearest squared distance comes
-  from the y-block nearest by centre; only y-blocks whose box-to-box squared distance is <= U_i can hold a nearest
-  neighbour, so only those are compared (padded to the largest candidate count of the batch). Both directions.
+* ``blocks``: box-pruned Morton blocks in torch (exact). Each cloud is sorted along a Morton curve and cut into
+  blocks of ``b`` points with axis-aligned boxes. For x-block i an upper bound U_i on every point's nearest squared
+  distance comes from the y-block nearest by centre; only y-blocks whose box-to-box squared distance is <= U_i can
+  hold a nearest neighbour, so only those are compared (padded to the largest candidate count of the batch);
+* ``kd leaves (package)``: the same pruning compiled with numba on balanced kd leaves, `fourd.ops.chamfer` (the
+  ``kdtree`` backend of the package; clouds prepared once, outside the timing, as the metrics do). Its leaf size
+  is chosen with ``--leaf``. Variants tried while building it and measured slower on this machine: per-point box
+  tests with compaction, 8-point x sub-blocks inside 32-point leaves, both directions from one block (the column
+  minimum does not vectorise), Morton instead of kd leaves.
 
-    python benchmarks/chamfer_prototypes.py [--pairs 32] [--threads 1] [--block 64]
+    python benchmarks/chamfer_prototypes.py [--pairs 32] [--threads 1] [--block 64] [--leaf 32]
 """
 
 from __future__ import annotations
@@ -113,6 +118,7 @@ def main() -> None:
     ap.add_argument("--block", type=int, default=64)
     ap.add_argument("--batch", type=int, default=8, help="frame pairs per blocks_chamfer call")
     ap.add_argument("--threads", type=int, default=None)
+    ap.add_argument("--leaf", type=int, default=32, help="kd leaf size of the package's kernel")
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -130,8 +136,8 @@ def main() -> None:
         return dt
 
     _frame_pair_chamfer(x[:2], y[:2], 2**21)
-    base = report("current (2**21 tiles)", *timed(_frame_pair_chamfer, x, y, 2**21))
-    report("current, 2**17 tiles", *timed(_frame_pair_chamfer, x, y, 2**17))
+    base = report("matmul (2**21 tiles)", *timed(_frame_pair_chamfer, x, y, 2**21))
+    report("matmul, 2**17 tiles", *timed(_frame_pair_chamfer, x, y, 2**17))
     report("kdtree (float64)", *timed(kdtree_chamfer, x, y))
     blocks_chamfer(x[:2], y[:2], block=args.block)
 
@@ -141,7 +147,18 @@ def main() -> None:
 
     dt32 = report(f"blocks of {args.block} (float32)", *timed(run_blocks, torch.float32))
     report(f"blocks of {args.block} (float64)", *timed(run_blocks, torch.float64))
-    print(f"speed-up of blocks (float32) over the current code: {base / dt32:.1f}x")
+    print(f"speed-up of blocks (float32) over the matmul code: {base / dt32:.1f}x")
+
+    import numpy as np
+
+    from fourd.ops.chamfer import chamfer_pairs, prepare_clouds
+
+    px, py = prepare_clouds(x.numpy(), leaf=args.leaf), prepare_clouds(y.numpy(), leaf=args.leaf)
+    idx = np.arange(n)
+    chamfer_pairs(px, py, idx[:1], idx[:1])  # compile / load the cache
+    vals, dt_kd = timed(chamfer_pairs, px, py, idx, idx)
+    report(f"kd leaves of {args.leaf} (package)", torch.from_numpy(vals), dt_kd)
+    print(f"speed-up of the package's kd leaves over the matmul code: {base / dt_kd:.1f}x")
 
 
 if __name__ == "__main__":

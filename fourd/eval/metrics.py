@@ -153,6 +153,20 @@ def _numpy_clouds(t: torch.Tensor) -> np.ndarray:
     return t.detach().cpu().reshape(-1, t.shape[-2], 3).numpy()
 
 
+def _kd_pairs(x, y, ii, jj) -> np.ndarray:
+    """`fourd.ops.chamfer.chamfer_pairs` on as many numba threads as torch uses (``hardware.threads``)."""
+    import numba
+
+    from fourd.ops.chamfer import chamfer_pairs
+
+    before = numba.get_num_threads()
+    numba.set_num_threads(max(1, min(numba.config.NUMBA_NUM_THREADS, torch.get_num_threads())))
+    try:
+        return chamfer_pairs(x, y, ii, jj)
+    finally:
+        numba.set_num_threads(before)
+
+
 def chamfer_distance(x, y, *, max_elements: Optional[int] = None, backend: str = "auto") -> torch.Tensor:
     """PointFlow Chamfer distance of B cloud pairs.
 
@@ -182,10 +196,10 @@ def chamfer_distance(x, y, *, max_elements: Optional[int] = None, backend: str =
     if x.shape[0] == 0:
         return torch.zeros(0, dtype=dtype, device=x.device)
     if _resolve_backend(backend, x.device) == "kdtree":
-        from fourd.ops.chamfer import chamfer_pairs, prepare_clouds
+        from fourd.ops.chamfer import prepare_clouds
 
         idx = np.arange(x.shape[0])
-        cd = chamfer_pairs(prepare_clouds(_numpy_clouds(x)), prepare_clouds(_numpy_clouds(y)), idx, idx)
+        cd = _kd_pairs(prepare_clouds(_numpy_clouds(x)), prepare_clouds(_numpy_clouds(y)), idx, idx)
         return torch.from_numpy(cd).to(dtype)
     return _frame_pair_chamfer(x, y, max_elements or _default_max_elements(x.device))
 
@@ -228,12 +242,10 @@ class _SequenceDistances:
             for k0 in range(0, len(ii), self.chunk_size):
                 i, j = ii[k0 : k0 + self.chunk_size], jj[k0 : k0 + self.chunk_size]
                 if self.backend == "kdtree":
-                    from fourd.ops.chamfer import chamfer_pairs
-
                     t = np.arange(T)
                     fi = (i.numpy()[:, None] * T + t).reshape(-1)  # frame pairs matched by index
                     fj = (j.numpy()[:, None] * T + t).reshape(-1)
-                    cd = torch.from_numpy(chamfer_pairs(a, b, fi, fj)).reshape(len(i), T)
+                    cd = torch.from_numpy(_kd_pairs(a, b, fi, fj)).reshape(len(i), T)
                 else:
                     x = a[i].to(self.device, non_blocking=True).reshape(len(i) * T, a.shape[2], 3)  # (n*T, P, 3)
                     y = b[j].to(self.device, non_blocking=True).reshape(len(j) * T, b.shape[2], 3)  # (n*T, Q, 3)
