@@ -40,6 +40,10 @@ def parse_args():
     p.add_argument("--batch-points", type=int, default=65_536)
     p.add_argument("--coarse-resolution", type=int, default=33)
     p.add_argument("--band", type=float, default=1.5)
+    p.add_argument("--band-corner", default="nearest", choices=["nearest", "farthest"],
+                   help="extract_mesh's band test (fourd.ops.extract)")
+    p.add_argument("--compare-band-corners", action="store_true",
+                   help="only: one extraction per resolution with each band test, side by side, then exit")
     p.add_argument("--baseline-frames", type=int, default=1, help="frames the per-frame baseline really runs")
     p.add_argument("--baseline-max", type=int, default=128,
                    help="run baseline frames up to this resolution; above, estimate from timed points")
@@ -139,11 +143,12 @@ def mlp_layer_rate(device, dtype, points, width):
     return 2 * points * width * width * reps / (time.perf_counter() - start)
 
 
-def extract(fn, res, args, method="hierarchical", precision=None):
+def extract(fn, res, args, method="hierarchical", precision=None, band_corner=None):
     sync(args.device)
     start = time.perf_counter()
     v, f, st = extract_mesh(fn, res, method=method, batch_points=args.batch_points,
                             coarse_resolution=args.coarse_resolution, band=args.band,
+                            band_corner=band_corner or args.band_corner,
                             precision=precision or args.precision, pad_last=args.compile, device=args.device,
                             return_stats=True)
     sync(args.device)
@@ -182,6 +187,27 @@ def verdict(ok):
     return "MET" if ok else "MISSED"
 
 
+def compare_band_corners(sdf3, args, flops3, layer_rate):
+    """Today's band test (nearest corner) against the Lipschitz-tight one (farthest corner), in one run; the mesh
+    difference in voxels (and against dense where ``res <= --dense-max``)."""
+    for res in args.resolutions:
+        print(f"\n=== band test at resolution {res} ===")
+        out = {}
+        for corner in ("nearest", "farthest"):
+            v, f, st, t = extract(sdf3, res, args, band_corner=corner)
+            rate = st.points_evaluated / st.eval_seconds
+            out[corner] = (v, f, st, t)
+            print(f"{corner:8s}: {t:.2f} s, {st.points_evaluated:,} points ({100 * st.fraction_evaluated:.2f}% of grid), "
+                  f"faces {len(f):,}; field {100 * rate * flops3 / layer_rate:.0f}% of the MLP-shaped layer")
+        (vn, fn_, sn, tn), (vf, ff, sf, tf) = out["nearest"], out["farthest"]
+        print(f"farthest vs nearest: {tn / tf:.2f}x faster, {sf.points_evaluated / sn.points_evaluated:.2f}x the points, "
+              f"mesh Hausdorff {hausdorff(vn, vf) * (res - 1):.3f} voxels")
+        if res <= args.dense_max:
+            vd, fd, _, td = extract(sdf3, res, args, method="dense")
+            print(f"dense {td:.2f} s: Hausdorff to nearest {hausdorff(vn, vd) * (res - 1):.3f}, to farthest "
+                  f"{hausdorff(vf, vd) * (res - 1):.3f} voxels")
+
+
 # ------------------------------------------------------------------------------------------ main
 def main():
     args = parse_args()
@@ -217,6 +243,9 @@ def main():
     else:
         evaluate_field(sdf3, torch.rand(4096, 3, device=device) - 0.5, 4096, precision=args.precision)  # warm-up
     extract(sdf3, 17, args)  # warm-up of the grid code paths
+
+    if args.compare_band_corners:
+        return compare_band_corners(sdf3, args, flops3, layer_rate)
 
     results = {}
     for res in args.resolutions:

@@ -85,14 +85,16 @@ CASES = [
 ]
 
 
+@pytest.mark.parametrize("band_corner", ["nearest", "farthest"])
 @pytest.mark.parametrize("name,fn,components,euler", CASES, ids=[c[0] for c in CASES])
 @pytest.mark.parametrize("resolution,coarse", [(48, 9), (65, 9), (37, 5)])
-def test_hierarchical_equals_dense_analytic(name, fn, components, euler, resolution, coarse):
+def test_hierarchical_equals_dense_analytic(name, fn, components, euler, resolution, coarse, band_corner):
     h = 1.0 / (resolution - 1)
     if fn is None:
         fn = make_plate(2.0 * h)
     vd, fd, sd = extract_mesh(fn, resolution, method="dense", return_stats=True)
-    vh, fh, sh = extract_mesh(fn, resolution, method="hierarchical", coarse_resolution=coarse, return_stats=True)
+    vh, fh, sh = extract_mesh(fn, resolution, method="hierarchical", coarse_resolution=coarse, return_stats=True,
+                              band_corner=band_corner)
     assert len(sh.level_points) >= 3  # several levels really ran
     assert sh.points_evaluated < sd.points_evaluated == resolution**3
     # Pointwise field, exact distance: identical values where the surface is -> identical mesh.
@@ -103,17 +105,30 @@ def test_hierarchical_equals_dense_analytic(name, fn, components, euler, resolut
     assert topology(vh, fh) == topology(vd, fd) == (components, euler)
 
 
+@pytest.mark.parametrize("band_corner", ["nearest", "farthest"])
 @pytest.mark.parametrize("seed,resolution", [(0, 40), (1, 57), (2, 52)])
-def test_hierarchical_equals_dense_random_mlp(seed, resolution):
+def test_hierarchical_equals_dense_random_mlp(seed, resolution, band_corner):
     fn = make_mlp(seed)
     vd, fd = extract_mesh(fn, resolution, method="dense", batch_points=4096)
-    vh, fh, st = extract_mesh(fn, resolution, coarse_resolution=9, batch_points=4096, band=2.0, return_stats=True)
+    vh, fh, st = extract_mesh(fn, resolution, coarse_resolution=9, batch_points=4096, band=2.0, return_stats=True,
+                              band_corner=band_corner)
     assert len(fd) > 100
     assert st.fraction_evaluated < 0.8
     h = 1.0 / (resolution - 1)
     assert hausdorff(vh, vd) <= 0.5 * h
     assert topology(vh, fh) == topology(vd, fd)
     assert abs(len(fh) - len(fd)) <= 0.001 * len(fd)
+
+
+def test_farthest_corner_refines_fewer_cells():
+    """The Lipschitz test at the farthest corner evaluates strictly fewer points than at the nearest, same mesh."""
+    fn = make_plate(2.0 / 64)
+    _, fn_near, s_near = extract_mesh(fn, 65, coarse_resolution=9, return_stats=True)
+    _, fn_far, s_far = extract_mesh(fn, 65, coarse_resolution=9, return_stats=True, band_corner="farthest")
+    np.testing.assert_array_equal(fn_far, fn_near)
+    assert s_far.points_evaluated < 0.9 * s_near.points_evaluated
+    with pytest.raises(ValueError, match="band_corner must be one of"):
+        extract_mesh(fn, 9, band_corner="middle")
 
 
 def test_steep_field_needs_larger_band():

@@ -5,10 +5,12 @@ Grid convention, used by both methods: ``resolution`` is the number of grid *sam
 ``h = (hi - lo) / (resolution - 1)``; the first and last samples lie exactly on the bounds.
 
 The hierarchical method evaluates a coarse grid, then, level by level (halving the spacing each time), only the
-points of cells the surface may cross: a cell is refined if its corner values change sign or if the smallest
-``|sdf - level|`` at its corners is at most ``band`` times the cell diagonal. ``band`` is the safety factor: for an
-exact (1-Lipschitz) distance field ``band >= 1`` is enough for the result to equal the dense mesh, a learned SDF
-whose gradient norm exceeds 1 needs more. Points that are never evaluated take the trilinear upsampling of the
+points of cells the surface may cross: a cell is refined if its corner values change sign or if ``|sdf - level|``
+at its corners is at most ``band`` times the cell diagonal, at the corner nearest the level (``band_corner=
+"nearest"``, the most cautious) or at the farthest one (``"farthest"``). ``band`` is a Lipschitz bound of the field:
+if ``|f(c) - level| > L * diagonal`` at any one corner ``c``, no point of the cell is within reach of the level, so
+for a field with Lipschitz constant ``L <= band`` both rules give the dense mesh and ``"farthest"`` refines fewer
+cells (for an exact distance, ``band >= 1``; a learned SDF whose gradient norm exceeds 1 needs more). Points that are never evaluated take the trilinear upsampling of the
 coarser level, which keeps the sign of the coarse cell they lie in, so marching cubes sees exactly the dense
 values wherever the surface is and the same sign elsewhere: at the same resolution the two methods give the same
 mesh. When ``resolution - 1`` is not a multiple of the level stride the hierarchy runs on a grid padded past
@@ -202,19 +204,24 @@ def _dense_grid(sdf_fn, resolution, lo_t, h_t, batch_points, precision, pad_last
     return values.reshape(resolution, resolution, resolution)
 
 
-def _cell_active(grid: torch.Tensor, level: float, threshold: float) -> torch.Tensor:
-    """(n+1)^3 point values -> (n)^3 bool: corner sign change or min |value - level| <= threshold."""
+BAND_CORNERS = ("nearest", "farthest")
+
+
+def _cell_active(grid: torch.Tensor, level: float, threshold: float, band_corner: str = "nearest") -> torch.Tensor:
+    """(n+1)^3 point values -> (n)^3 bool: corner sign change, or |value - level| <= threshold at the corner nearest
+    the level (``band_corner="nearest"``) or at the farthest corner (``"farthest"``)."""
     n = grid.shape[0] - 1
     g = grid - level
     corners = [g[a : a + n, b : b + n, c : c + n] for a, b, c in product((0, 1), repeat=3)]
     cmin = corners[0].clone()
     cmax = corners[0].clone()
-    amin = corners[0].abs()
+    reach = corners[0].abs()
+    pick = torch.minimum if band_corner == "nearest" else torch.maximum
     for corner in corners[1:]:
         torch.minimum(cmin, corner, out=cmin)
         torch.maximum(cmax, corner, out=cmax)
-        torch.minimum(amin, corner.abs(), out=amin)
-    return ((cmin <= 0) & (cmax >= 0)) | (amin <= threshold)
+        pick(reach, corner.abs(), out=reach)
+    return ((cmin <= 0) & (cmax >= 0)) | (reach <= threshold)
 
 
 def _closure_points(cells: torch.Tensor) -> torch.Tensor:
@@ -235,7 +242,8 @@ def _upsample(grid: torch.Tensor) -> torch.Tensor:
 
 
 def _hierarchical_grid(
-    sdf_fn, resolution, lo_t, h_t, batch_points, precision, pad_last, level, coarse_resolution, band, stats
+    sdf_fn, resolution, lo_t, h_t, batch_points, precision, pad_last, level, coarse_resolution, band, stats,
+    band_corner="nearest",
 ) -> torch.Tensor:
     device = lo_t.device
     cells = resolution - 1
@@ -259,7 +267,7 @@ def _hierarchical_grid(
     stats.level_resolutions.append(coarse_cells + 1)
     if levels == 0:
         return grid[:resolution, :resolution, :resolution]
-    active = _cell_active(grid, level, band * cell_diag * stride)
+    active = _cell_active(grid, level, band * cell_diag * stride, band_corner)
 
     for lvl in range(levels - 1, -1, -1):
         step = 1 << lvl
@@ -277,7 +285,7 @@ def _hierarchical_grid(
         stats.level_points.append(index.shape[0])
         stats.level_resolutions.append(grid.shape[0])
         if lvl > 0:
-            active = child_cells & _cell_active(grid, level, band * cell_diag * step)
+            active = child_cells & _cell_active(grid, level, band * cell_diag * step, band_corner)
     return grid[:resolution, :resolution, :resolution]
 
 
@@ -304,6 +312,7 @@ def extract_mesh(
     level: float = 0.0,
     coarse_resolution: int = 33,
     band: float = 1.5,
+    band_corner: str = "nearest",
     precision: str = "fp32",
     pad_last: bool = False,
     device: torch.device | str | None = None,
@@ -323,6 +332,8 @@ def extract_mesh(
         band: refinement safety factor: refine cells whose smallest corner ``|sdf - level|`` is at most ``band``
             cell diagonals (cells with a corner sign change always are). ``>= 1`` suffices for a true distance;
             raise it for fields steeper than a distance.
+        band_corner: ``"nearest"`` (the test above at the corner nearest the level; the default) or ``"farthest"``
+            (at the farthest corner: fewer cells, the same mesh while the field's Lipschitz constant is <= band).
         precision: ``"fp32"``, ``"bf16"`` or ``"fp16"`` (CUDA only) autocast for the field evaluation.
         pad_last: pad the last chunk so ``sdf_fn`` sees one shape (for ``torch.compile`` / CUDA graphs).
         device: where points are made; default: the device of ``sdf_fn``'s parameters, else CPU.
@@ -345,6 +356,8 @@ def extract_mesh(
         raise ValueError(f"coarse_resolution must be an int >= 2, got {coarse_resolution!r}")
     if not (isinstance(band, (int, float)) and band > 0 and math.isfinite(band)):
         raise ValueError(f"band must be a positive finite float, got {band!r}")
+    if band_corner not in BAND_CORNERS:
+        raise ValueError(f"band_corner must be one of {BAND_CORNERS}, got {band_corner!r}")
     if not math.isfinite(level):
         raise ValueError(f"level must be finite, got {level!r}")
     if not callable(sdf_fn):
@@ -359,7 +372,7 @@ def extract_mesh(
         grid = _dense_grid(sdf_fn, resolution, lo_t, h_t, batch_points, precision, pad_last, stats)
     else:
         grid = _hierarchical_grid(sdf_fn, resolution, lo_t, h_t, batch_points, precision, pad_last,
-                                  float(level), coarse_resolution, float(band), stats)
+                                  float(level), coarse_resolution, float(band), stats, band_corner)
         stats.points_evaluated = sum(stats.level_points)
     if dev.type == "cuda":
         torch.cuda.synchronize(dev)
