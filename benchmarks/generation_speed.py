@@ -44,6 +44,13 @@ def parse_args():
                    help="extract_mesh's band test (fourd.ops.extract)")
     p.add_argument("--compare-band-corners", action="store_true",
                    help="only: one extraction per resolution with each band test, side by side, then exit")
+    p.add_argument("--sdf-checkpoint", default=None,
+                   help="with --compare-band-corners: a trained SDF run or .ckpt instead of random weights")
+    p.add_argument("--items", nargs="+", default=None,
+                   help="with --sdf-checkpoint: cache item .npz files whose frame-0 vertices (mesh_vertices) are "
+                        "encoded into the shapes extracted (default: N(0, 1) latents, see --latent-seeds)")
+    p.add_argument("--latent-seeds", type=int, nargs="+", default=[0],
+                   help="with --sdf-checkpoint and no --items: shapes decoded from N(0, 1) latents with these seeds")
     p.add_argument("--baseline-frames", type=int, default=1, help="frames the per-frame baseline really runs")
     p.add_argument("--baseline-max", type=int, default=128,
                    help="run baseline frames up to this resolution; above, estimate from timed points")
@@ -187,10 +194,37 @@ def verdict(ok):
     return "MET" if ok else "MISSED"
 
 
+def checkpoint_fields(args, device):
+    """(seed, sdf_fn, FLOPs per point) of shapes decoded by a trained SDF checkpoint from N(0, 1) latents."""
+    from fourd.systems.sdf import SDFModule
+    from fourd.systems.stage1 import load_module
+
+    net = load_module(args.sdf_checkpoint, expected=SDFModule, device=device).net
+    flops = sum(2 * m.in_features * m.out_features for m in net.decoder.modules() if isinstance(m, torch.nn.Linear))
+    for seed in args.items or args.latent_seeds:
+        with torch.inference_mode():
+            if args.items:
+                with np.load(seed, allow_pickle=False) as item:
+                    v0 = torch.as_tensor(item["mesh_vertices"][0], dtype=torch.float32, device=device)
+                latent = net.encode(v0[None])
+            else:
+                latent = torch.randn(1, net.latent_dim, generator=torch.Generator().manual_seed(seed)).to(device)
+            planes = net.decode_planes(latent)
+
+        def fn(p, planes=planes):
+            return net.sdf(planes, p[None])[0]
+
+        yield seed, fn, flops
+
+
 def compare_band_corners(sdf3, args, flops3, layer_rate):
     """Today's band test (nearest corner) against the Lipschitz-tight one (farthest corner), in one run; the mesh
     difference in voxels (and against dense where ``res <= --dense-max``)."""
     for res in args.resolutions:
+        with torch.inference_mode():
+            if not bool((sdf3(grid_points(17, device=args.device)) < 0).any()):
+                print(f"resolution {res}: the field has no inside on a 17^3 probe grid; skipped")
+                continue
         print(f"\n=== band test at resolution {res} ===")
         out = {}
         for corner in ("nearest", "farthest"):
@@ -245,7 +279,12 @@ def main():
     extract(sdf3, 17, args)  # warm-up of the grid code paths
 
     if args.compare_band_corners:
-        return compare_band_corners(sdf3, args, flops3, layer_rate)
+        if args.sdf_checkpoint is None:
+            return compare_band_corners(sdf3, args, flops3, layer_rate)
+        for seed, fn, flops in checkpoint_fields(args, device):
+            print(f"\n--- {args.sdf_checkpoint}, shape {seed} ---")
+            compare_band_corners(fn, args, flops, layer_rate)
+        return None
 
     results = {}
     for res in args.resolutions:
