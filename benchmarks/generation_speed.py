@@ -40,6 +40,17 @@ def parse_args():
     p.add_argument("--batch-points", type=int, default=65_536)
     p.add_argument("--coarse-resolution", type=int, default=33)
     p.add_argument("--band", type=float, default=1.5)
+    p.add_argument("--band-corner", default="nearest", choices=["nearest", "farthest"],
+                   help="extract_mesh's band test (fourd.ops.extract)")
+    p.add_argument("--compare-band-corners", action="store_true",
+                   help="only: one extraction per resolution with each band test, side by side, then exit")
+    p.add_argument("--sdf-checkpoint", default=None,
+                   help="with --compare-band-corners: a trained SDF run or .ckpt instead of random weights")
+    p.add_argument("--items", nargs="+", default=None,
+                   help="with --sdf-checkpoint: cache item .npz files whose frame-0 vertices (mesh_vertices) are "
+                        "encoded into the shapes extracted (default: N(0, 1) latents, see --latent-seeds)")
+    p.add_argument("--latent-seeds", type=int, nargs="+", default=[0],
+                   help="with --sdf-checkpoint and no --items: shapes decoded from N(0, 1) latents with these seeds")
     p.add_argument("--baseline-frames", type=int, default=1, help="frames the per-frame baseline really runs")
     p.add_argument("--baseline-max", type=int, default=128,
                    help="run baseline frames up to this resolution; above, estimate from timed points")
@@ -139,11 +150,12 @@ def mlp_layer_rate(device, dtype, points, width):
     return 2 * points * width * width * reps / (time.perf_counter() - start)
 
 
-def extract(fn, res, args, method="hierarchical", precision=None):
+def extract(fn, res, args, method="hierarchical", precision=None, band_corner=None):
     sync(args.device)
     start = time.perf_counter()
     v, f, st = extract_mesh(fn, res, method=method, batch_points=args.batch_points,
                             coarse_resolution=args.coarse_resolution, band=args.band,
+                            band_corner=band_corner or args.band_corner,
                             precision=precision or args.precision, pad_last=args.compile, device=args.device,
                             return_stats=True)
     sync(args.device)
@@ -182,6 +194,53 @@ def verdict(ok):
     return "MET" if ok else "MISSED"
 
 
+def checkpoint_fields(args, device):
+    """(seed, sdf_fn, FLOPs per point) of shapes decoded by a trained SDF checkpoint from N(0, 1) latents."""
+    from fourd.systems.sdf import SDFModule
+
+    net = SDFModule.load_from_checkpoint(args.sdf_checkpoint, map_location=device).net
+    flops = sum(2 * m.in_features * m.out_features for m in net.decoder.modules() if isinstance(m, torch.nn.Linear))
+    for seed in args.items or args.latent_seeds:
+        with torch.inference_mode():
+            if args.items:
+                with np.load(seed, allow_pickle=False) as item:
+                    v0 = torch.as_tensor(item["mesh_vertices"][0], dtype=torch.float32, device=device)
+                latent = net.encode(v0[None])
+            else:
+                latent = torch.randn(1, net.latent_dim, generator=torch.Generator().manual_seed(seed)).to(device)
+            planes = net.decode_planes(latent)
+
+        def fn(p, planes=planes):
+            return net.sdf(planes, p[None])[0]
+
+        yield seed, fn, flops
+
+
+def compare_band_corners(sdf3, args, flops3, layer_rate):
+    """Today's band test (nearest corner) against the Lipschitz-tight one (farthest corner), in one run; the mesh
+    difference in voxels (and against dense where ``res <= --dense-max``)."""
+    for res in args.resolutions:
+        with torch.inference_mode():
+            if not bool((sdf3(grid_points(17, device=args.device)) < 0).any()):
+                print(f"resolution {res}: the field has no inside on a 17^3 probe grid; skipped")
+                continue
+        print(f"\n=== band test at resolution {res} ===")
+        out = {}
+        for corner in ("nearest", "farthest"):
+            v, f, st, t = extract(sdf3, res, args, band_corner=corner)
+            rate = st.points_evaluated / st.eval_seconds
+            out[corner] = (v, f, st, t)
+            print(f"{corner:8s}: {t:.2f} s, {st.points_evaluated:,} points ({100 * st.fraction_evaluated:.2f}% of grid), "
+                  f"faces {len(f):,}; field {100 * rate * flops3 / layer_rate:.0f}% of the MLP-shaped layer")
+        (vn, fn_, sn, tn), (vf, ff, sf, tf) = out["nearest"], out["farthest"]
+        print(f"farthest vs nearest: {tn / tf:.2f}x faster, {sf.points_evaluated / sn.points_evaluated:.2f}x the points, "
+              f"mesh Hausdorff {hausdorff(vn, vf) * (res - 1):.3f} voxels")
+        if res <= args.dense_max:
+            vd, fd, _, td = extract(sdf3, res, args, method="dense")
+            print(f"dense {td:.2f} s: Hausdorff to nearest {hausdorff(vn, vd) * (res - 1):.3f}, to farthest "
+                  f"{hausdorff(vf, vd) * (res - 1):.3f} voxels")
+
+
 # ------------------------------------------------------------------------------------------ main
 def main():
     args = parse_args()
@@ -217,6 +276,14 @@ def main():
     else:
         evaluate_field(sdf3, torch.rand(4096, 3, device=device) - 0.5, 4096, precision=args.precision)  # warm-up
     extract(sdf3, 17, args)  # warm-up of the grid code paths
+
+    if args.compare_band_corners:
+        if args.sdf_checkpoint is None:
+            return compare_band_corners(sdf3, args, flops3, layer_rate)
+        for seed, fn, flops in checkpoint_fields(args, device):
+            print(f"\n--- {args.sdf_checkpoint}, shape {seed} ---")
+            compare_band_corners(fn, args, flops, layer_rate)
+        return None
 
     results = {}
     for res in args.resolutions:
