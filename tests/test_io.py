@@ -101,6 +101,11 @@ def test_glb_round_trip_and_validity(tmp_path, num_t, subdiv, seed, interpolatio
         assert view.get("byteOffset", 0) + view["byteLength"] <= doc["buffers"][0]["byteLength"]
     prim = doc["meshes"][0]["primitives"][0]
     mesh_accessors = {prim["attributes"]["POSITION"], prim["indices"]} | {t["POSITION"] for t in prim["targets"]}
+    # vertex normals by default (smooth shading), base and per target
+    assert "NORMAL" in prim["attributes"] and all("NORMAL" in t for t in prim["targets"])
+    mesh_accessors |= {prim["attributes"]["NORMAL"]} | {t["NORMAL"] for t in prim["targets"]}
+    # the scene records the sequence's frame range
+    assert doc["scenes"][0]["extras"] == {"frame_start": 0, "frame_end": num_t - 1, "fps": fps}
     sampler = doc["animations"][0]["samplers"][0]
     for i, acc in enumerate(doc["accessors"]):
         view = doc["bufferViews"][acc["bufferView"]]

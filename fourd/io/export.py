@@ -4,6 +4,7 @@
 
     <name>/frame_0000.obj ...   one OBJ (or PLY) per frame, same vertex order and faces in every frame
     <name>.glb                  one animated glTF binary (morph targets + weights animation, see fourd.io.gltf)
+    <name>.rigged.glb           with ``rig=``: the same motion as a glTF skin, one joint per part (fourd.io.skinned)
     <name>.anime                DeformingThings4D format (fourd.data.formats.write_anime)
     <name>.npz                  ``vertices`` (T, N, 3) float32, ``faces`` (F, 3) int64, ``fps``
 
@@ -13,28 +14,45 @@ half-written file under its final name.
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
-from typing import Dict, Iterable, List, Tuple, Union
+from dataclasses import dataclass
+from typing import Any, Dict, Iterable, List, Optional, Tuple, Union
 
 import numpy as np
 import trimesh
 
 from fourd.data.formats import FormatError, MeshSequence, atomic_path, write_anime
 from fourd.io.gltf import write_animated_glb
+from fourd.io.skinned import write_rigged_glb
 
 __all__ = [
     "EXPORT_FORMATS",
     "MESH_EXTENSIONS",
     "POINT_CLOUD_EXTENSIONS",
+    "Rig",
     "export_sequence",
     "write_frame",
     "load_mesh",
     "load_point_cloud",
 ]
 
-EXPORT_FORMATS = ("glb", "obj", "ply", "anime", "npz")
+log = logging.getLogger(__name__)
+
+EXPORT_FORMATS = ("glb", "rigged_glb", "obj", "ply", "anime", "npz")
 MESH_EXTENSIONS = (".obj", ".ply", ".off", ".stl", ".glb", ".gltf")
 POINT_CLOUD_EXTENSIONS = (".ply", ".xyz", ".npy", ".npz", ".obj")
+
+
+@dataclass
+class Rig:
+    """A sequence's deformation representation: rest vertices v0 (N, 3), skinning weights (N, K), part centres
+    (K, 3) and per-frame part transforms (T, K, 7) ``[t, q]`` (numpy arrays or torch tensors)."""
+
+    v0: Any
+    weights: Any
+    centers: Any
+    transforms: Any
 
 
 def write_frame(path, vertices: np.ndarray, faces: np.ndarray, *, file_type: str) -> Path:
@@ -72,11 +90,13 @@ def export_sequence(
     formats: Iterable[str] = ("glb", "obj", "anime", "npz"),
     fps: float = 10.0,
     loop: bool = True,
+    rig: Optional[Rig] = None,
 ) -> Dict[str, Union[Path, List[Path]]]:
     """Export ``seq`` (vertices (T, N, 3) float32, faces (F, 3) int64) in each of ``formats``.
 
     formats: any of ``"obj"``, ``"ply"`` (one file per frame, ``<out_dir>/<name>/frame_0000.<ext>``), ``"glb"``
-    (``<out_dir>/<name>.glb``, animated at ``fps``, ``loop`` as in `write_animated_glb`), ``"anime"``, ``"npz"``.
+    (``<out_dir>/<name>.glb``, animated at ``fps``, ``loop`` as in `write_animated_glb`), ``"rigged_glb"``
+    (``<out_dir>/<name>.rigged.glb`` from ``rig``, see `write_rigged_glb`), ``"anime"``, ``"npz"``.
     Returns ``{format: path}``, with a list of per-frame paths for ``obj`` / ``ply``.
     """
     if not isinstance(seq, MeshSequence):
@@ -85,6 +105,8 @@ def export_sequence(
     unknown = [f for f in formats if f not in EXPORT_FORMATS]
     if unknown:
         raise ValueError(f"export_sequence: unknown formats {unknown}; choose from {EXPORT_FORMATS}")
+    if "rigged_glb" in formats and rig is None:
+        raise ValueError("export_sequence: format 'rigged_glb' needs rig=Rig(v0, weights, centers, transforms)")
     if not name or Path(name).name != name or name in (".", ".."):
         raise ValueError(f"export_sequence: name must be a plain file name, got {name!r}")
     if not np.isfinite(seq.vertices).all():
@@ -102,6 +124,12 @@ def export_sequence(
             ]
         elif fmt == "glb":
             written[fmt] = write_animated_glb(out_dir / f"{name}.glb", seq, fps=fps, loop=loop, name=name)
+        elif fmt == "rigged_glb":
+            report = write_rigged_glb(out_dir / f"{name}.rigged.glb", rig.v0, seq.faces, rig.weights, rig.centers,
+                                      rig.transforms, fps=fps, loop=loop, name=name)
+            log.info("%s: top-4 skinning weights drop at most %.3g of a vertex's weight; vertices move at most %.3g",
+                     report.path, report.dropped_weight_max, report.position_error_max)
+            written[fmt] = report.path
         elif fmt == "anime":
             path = out_dir / f"{name}.anime"
             write_anime(path, seq)

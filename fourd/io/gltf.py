@@ -16,7 +16,9 @@ With ``loop=True`` a closing keyframe at ``T / fps`` returns to frame 0, so a lo
 
 Every buffer view is 4-byte aligned and tightly packed; vertex data views carry ``target`` 34962
 (``ARRAY_BUFFER``), the index view 34963 (``ELEMENT_ARRAY_BUFFER``), animation views none. ``POSITION`` accessors
-(base and targets) carry exact float32 ``min`` / ``max``, as the specification requires.
+(base and targets) carry exact float32 ``min`` / ``max``, as the specification requires. Vertex normals are written
+by default (base + per-target displacements). The scene's ``extras`` hold the sequence's frame range
+(``frame_start`` 0, ``frame_end`` T - 1, ``fps``); the animation's keyframes span exactly those frames.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ import pygltflib as gl
 
 from fourd.data.formats import FormatError, MeshSequence, atomic_path
 
-__all__ = ["write_animated_glb", "read_animated_glb", "vertex_normals"]
+__all__ = ["write_animated_glb", "read_animated_glb", "vertex_normals", "frame_range"]
 
 ARRAY_BUFFER = 34962
 ELEMENT_ARRAY_BUFFER = 34963
@@ -44,6 +46,11 @@ _COMPONENT_DTYPES = {
     5126: np.float32,
 }
 _TYPE_SIZES = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16}
+
+
+def frame_range(num_frames: int, fps: float) -> dict:
+    """The scene ``extras`` that record the sequence's frame range: ``frame_start``, ``frame_end``, ``fps``."""
+    return {"frame_start": 0, "frame_end": int(num_frames) - 1, "fps": float(fps)}
 
 
 def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -130,14 +137,14 @@ def write_animated_glb(
     fps: float = 10.0,
     loop: bool = True,
     interpolation: str = "LINEAR",
-    normals: bool = False,
+    normals: bool = True,
     name: str = "sequence",
 ) -> Path:
     """Write ``seq`` (vertices (T, N, 3) float32, faces (F, 3) int64) as an animated ``.glb`` (atomically).
 
     fps: keyframe rate; keyframe k is at ``k / fps`` seconds. loop: add a closing keyframe back to frame 0 at
     ``T / fps`` (see the module docstring). interpolation: ``"LINEAR"`` or ``"STEP"``. normals: also store vertex
-    normals (base + per-target displacements). A one-frame sequence is written as a static mesh, no animation.
+    normals (base + per-target displacements), so viewers shade smoothly instead of per face. A one-frame sequence is written as a static mesh, no animation.
     Returns ``path`` as a `Path`.
     """
     seq = _check_seq(seq, "write_animated_glb")
@@ -179,7 +186,7 @@ def write_animated_glb(
         mesh.extras = {"targetNames": [f"frame_{k:04d}" for k in range(1, num_t)]}
     gltf.meshes.append(mesh)
     gltf.nodes.append(gl.Node(mesh=0, name=name))
-    gltf.scenes.append(gl.Scene(nodes=[0]))
+    gltf.scenes.append(gl.Scene(nodes=[0], extras=frame_range(num_t, fps)))
     gltf.scene = 0
 
     if num_t > 1:
