@@ -218,6 +218,7 @@ class HardwareConfig:
     """Lightning Trainer placement: accelerator, devices, strategy, precision, nodes."""
 
     accelerator: str = "cpu"
+    #: devices per node; under SLURM this must equal the tasks per node (hardware=cluster, hydra/launcher=slurm)
     devices: Any = 1
     strategy: str = "auto"
     precision: str = "32-true"
@@ -227,9 +228,12 @@ class HardwareConfig:
 
 
 @dataclass
-class TrainerConfig:
+class _FourdTrainerKeys:
+    """The Trainer keys with fourd's own defaults or meanings; `TrainerConfig` adds every other Trainer argument."""
+
     max_epochs: int = 100
     max_steps: int = -1
+    #: Lightning's check_val_every_n_epoch
     val_every_n_epochs: int = 1
     #: write checkpoints/last.ckpt (the state to resume from) every this many epochs, and at the end
     last_every_n_epochs: int = 1
@@ -241,7 +245,37 @@ class TrainerConfig:
     limit_train_batches: Optional[float] = None
     limit_val_batches: Optional[float] = None
     deterministic: bool = False
+    #: Lightning's enable_progress_bar; false also leaves out the progress-bar callback of callbacks=default
     progress_bar: bool = True
+
+
+#: Trainer arguments set elsewhere: by hardware/, by logger/ and callbacks/, by fourd's own names above
+TRAINER_ARGS_SET_ELSEWHERE = {
+    "self", "accelerator", "strategy", "devices", "num_nodes", "precision", "logger", "callbacks", "plugins",
+    "default_root_dir", "enable_checkpointing", "enable_progress_bar", "check_val_every_n_epoch",
+}
+
+
+def _with_trainer_arguments(base: type) -> type:
+    """`base` plus one ``Any`` field per remaining `lightning.Trainer` argument, defaulting to the Trainer's default:
+    ``trainer.num_sanity_val_steps=0`` passes through, ``trainer.num_sanity_val_step=0`` is an error naming the key."""
+    import inspect
+    from dataclasses import fields, make_dataclass
+
+    from lightning import Trainer
+
+    own = {f.name for f in fields(base)}
+    extra = []
+    for name, param in inspect.signature(Trainer.__init__).parameters.items():
+        if name in own or name in TRAINER_ARGS_SET_ELSEWHERE or param.kind not in (param.POSITIONAL_OR_KEYWORD, param.KEYWORD_ONLY):
+            continue
+        default = param.default if isinstance(param.default, (type(None), bool, int, float, str)) else None
+        extra.append((name, Any, field(default=default)))
+    return make_dataclass("TrainerConfig", extra, bases=(base,))
+
+
+#: ``trainer.*``: fourd's keys (above) and every other `lightning.Trainer` argument, passed through as given
+TrainerConfig = _with_trainer_arguments(_FourdTrainerKeys)
 
 
 @dataclass
@@ -264,13 +298,22 @@ class TrainConfig:
     task: TaskConfig = field(default_factory=TaskConfig)
     hardware: HardwareConfig = field(default_factory=HardwareConfig)
     trainer: TrainerConfig = field(default_factory=TrainerConfig)
+    #: loggers by name (conf/logger/): each node builds a lightning Logger; save_dir is the run folder
+    logger: Optional[Dict[str, Any]] = None
+    #: callbacks by name (conf/callbacks/): each node builds a lightning Callback
+    callbacks: Optional[Dict[str, Any]] = None
+    #: metric train.py returns (for Hydra sweepers) and TensorBoard's hp_metric; null: the model's validation
+    #: metric (SDF val/sdf_l1, deformation val/correspondence, diffusion val/loss)
+    optimized_metric: Optional[str] = None
     seed: int = 0
     run_name: str = "run"
     #: resume: "last" (this run name's newest run folder), a run folder, or a .ckpt file
     ckpt_path: Optional[str] = None
     output_dir: str = "outputs"
+    #: the config-group choices used, recorded by train() from Hydra (experiment=..., debug=..., hparams_search=...)
     experiment: Optional[str] = None
     debug: Optional[str] = None
+    hparams_search: Optional[str] = None
 
 
 @dataclass

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 import logging
+import os
 import time
 from pathlib import Path
 from typing import Optional
@@ -88,39 +90,212 @@ def build_datamodule(cfg: DictConfig, module: L.LightningModule) -> L.LightningD
     return FourDDataModule(cfg.dataset, seed=cfg.seed, **kwargs)
 
 
-def build_trainer(cfg: DictConfig, run_dir: Path, monitor: str) -> L.Trainer:
-    from lightning.pytorch.callbacks import ModelCheckpoint
-    from lightning.pytorch.loggers import TensorBoardLogger
+def _group(node) -> dict:
+    """``{name: node}`` of a ``logger`` / ``callbacks`` group, leaving out entries set to null (``logger.csv=null``)."""
+    if node is None:
+        return {}
+    return {name: sub for name, sub in node.items() if sub is not None}
 
-    hw, tr = cfg.hardware, cfg.trainer
+
+def build_loggers(cfg: DictConfig, run_dir: Path) -> list:
+    """One Lightning logger per entry of ``cfg.logger`` (conf/logger/), each writing under the run folder."""
+    loggers = []
+    for name, node in _group(cfg.get("logger")).items():
+        try:
+            loggers.append(hydra.utils.instantiate(node, save_dir=str(run_dir)))
+        except Exception as exc:  # hydra wraps the cause (a missing optional package, a bad argument)
+            cause = exc.__cause__ or exc
+            raise ValueError(f"logger.{name} ({node.get('_target_')}) could not be built: {cause}") from exc
+    return loggers
+
+
+def _callback_class(name: str, node) -> type:
+    target = node.get("_target_") if isinstance(node, DictConfig) else None
+    if not target:
+        raise ValueError(f"callbacks.{name} has no _target_ (got {node!r})")
+    try:
+        return hydra.utils.get_class(target)
+    except Exception as exc:
+        raise ValueError(f"callbacks.{name}: cannot import {target}: {exc}") from exc
+
+
+def build_callbacks(cfg: DictConfig, run_dir: Path, monitor: str) -> list:
+    """One callback per entry of ``cfg.callbacks`` (conf/callbacks/), then the last.ckpt checkpoint.
+
+    ``monitor: null`` becomes the model's validation metric ``monitor``, ``dirpath: null`` the run's checkpoints/
+    folder; with ``trainer.progress_bar=false`` progress-bar callbacks are left out; a RichProgressBar without the
+    rich package falls back to TQDM with a warning.
+    """
+    from lightning.pytorch.callbacks import ModelCheckpoint, ProgressBar, RichProgressBar, TQDMProgressBar
+
+    tr = cfg.trainer
     if tr.last_every_n_epochs < 1:
         raise ValueError(f"trainer.last_every_n_epochs must be >= 1, got {tr.last_every_n_epochs}")
-    best = ModelCheckpoint(dirpath=run_dir / "checkpoints", filename="best-{epoch:04d}", monitor=monitor,
-                           mode="min", save_top_k=1, auto_insert_metric_name=False)
+    callbacks = []
+    for name, node in _group(cfg.get("callbacks")).items():
+        cls = _callback_class(name, node)
+        if issubclass(cls, ProgressBar):
+            if not tr.progress_bar:
+                continue
+            if issubclass(cls, RichProgressBar):
+                try:
+                    import rich  # noqa: F401
+                except ImportError:
+                    log.warning("callbacks.%s: the rich package is missing; using a TQDM progress bar", name)
+                    callbacks.append(TQDMProgressBar())
+                    continue
+        kwargs = {}
+        if "monitor" in node and node.monitor is None:
+            kwargs["monitor"] = monitor
+        if "dirpath" in node and node.dirpath is None:
+            kwargs["dirpath"] = str(run_dir / "checkpoints")
+        try:
+            callbacks.append(hydra.utils.instantiate(node, **kwargs))
+        except Exception as exc:
+            raise ValueError(f"callbacks.{name} ({node._target_}) could not be built: {exc.__cause__ or exc}") from exc
     # last.ckpt has a callback of its own: Lightning's save_last only rewrites it when a new best is saved, so a
     # run whose validation metric stopped improving would resume from its best epoch and lose the epochs after it
-    last = ModelCheckpoint(dirpath=run_dir / "checkpoints", filename="last", monitor=None, save_top_k=1,
-                           every_n_epochs=tr.last_every_n_epochs, save_on_train_epoch_end=True,
-                           enable_version_counter=False)
+    callbacks.append(ModelCheckpoint(dirpath=run_dir / "checkpoints", filename="last", monitor=None, save_top_k=1,
+                                     every_n_epochs=tr.last_every_n_epochs, save_on_train_epoch_end=True,
+                                     enable_version_counter=False))
+    return callbacks
+
+
+#: fourd's names for Trainer arguments (conf trainer.* -> lightning.Trainer); fourd-only keys map to None
+_TRAINER_RENAMES = {"val_every_n_epochs": "check_val_every_n_epoch", "progress_bar": "enable_progress_bar",
+                    "last_every_n_epochs": None}
+
+
+def trainer_arguments(cfg: DictConfig) -> dict:
+    """``cfg.trainer`` as `lightning.Trainer` keyword arguments; a key the Trainer does not take is an error."""
+    import inspect
+
+    accepted = set(inspect.signature(L.Trainer.__init__).parameters)
+    args = {}
+    for key, value in OmegaConf.to_container(cfg.trainer, resolve=True).items():
+        arg = _TRAINER_RENAMES.get(key, key)
+        if arg is None:
+            continue
+        if arg not in accepted:
+            raise ValueError(f"trainer.{key} is not a lightning.Trainer argument")
+        args[arg] = value
+    return args
+
+
+class _HparamsMetric(L.Callback):
+    """After each validation, ``hp_metric`` = the run's optimized metric, so TensorBoard's hparams view shows it."""
+
+    def __init__(self, name: str):
+        self.name = name
+
+    def on_validation_end(self, trainer, pl_module) -> None:
+        from lightning.pytorch.loggers import TensorBoardLogger
+
+        value = trainer.callback_metrics.get(self.name)
+        if trainer.sanity_checking or value is None:
+            return
+        for logger in trainer.loggers:
+            if isinstance(logger, TensorBoardLogger):
+                logger.log_metrics({"hp_metric": float(value)}, step=trainer.global_step)
+
+
+def build_trainer(cfg: DictConfig, run_dir: Path, monitor: str) -> L.Trainer:
+    """The Trainer of a run: placement from ``cfg.hardware``, every ``cfg.trainer`` key passed through, the loggers
+    of ``cfg.logger`` and the callbacks of ``cfg.callbacks`` (plus last.ckpt), all under ``run_dir``."""
+    hw = cfg.hardware
     return L.Trainer(
         accelerator=hw.accelerator, devices=hw.devices, strategy=hw.strategy, precision=hw.precision,
-        num_nodes=hw.num_nodes, max_epochs=tr.max_epochs, max_steps=tr.max_steps,
-        check_val_every_n_epoch=tr.val_every_n_epochs, log_every_n_steps=tr.log_every_n_steps,
-        gradient_clip_val=tr.gradient_clip_val, accumulate_grad_batches=tr.accumulate_grad_batches,
-        fast_dev_run=tr.fast_dev_run, limit_train_batches=tr.limit_train_batches,
-        limit_val_batches=tr.limit_val_batches, deterministic=tr.deterministic, default_root_dir=str(run_dir),
-        logger=TensorBoardLogger(save_dir=str(run_dir), name="tensorboard", version=""),
-        callbacks=[best, last],
-        enable_progress_bar=tr.progress_bar,
+        num_nodes=hw.num_nodes, default_root_dir=str(run_dir), logger=build_loggers(cfg, run_dir) or False,
+        callbacks=build_callbacks(cfg, run_dir, monitor) + [_HparamsMetric(optimized_metric_name(cfg, monitor))],
+        **trainer_arguments(cfg),
     )
 
 
+def optimized_metric_name(cfg: DictConfig, monitor: str) -> str:
+    """``cfg.optimized_metric``, or the model's validation metric when it is null."""
+    return cfg.get("optimized_metric") or monitor
+
+
+def flat_hyperparameters(cfg: DictConfig) -> dict:
+    """The resolved run config as ``{"model.optimizer.lr": 1e-4, ...}`` (lists as strings) for the loggers."""
+    out = {}
+
+    def walk(prefix: str, node) -> None:
+        if isinstance(node, dict):
+            for k, v in node.items():
+                walk(f"{prefix}.{k}" if prefix else str(k), v)
+        else:
+            out[prefix] = node if isinstance(node, (bool, int, float, str)) or node is None else str(node)
+
+    walk("", OmegaConf.to_container(cfg, resolve=True))
+    return out
+
+
+def log_hyperparameters(trainer: L.Trainer, cfg: DictConfig) -> None:
+    """Every logger records the run config; TensorBoard also opens its hparams session with ``hp_metric``."""
+    from lightning.pytorch.loggers import TensorBoardLogger
+
+    params = flat_hyperparameters(cfg)
+    for logger in trainer.loggers:
+        if isinstance(logger, TensorBoardLogger):
+            logger.log_hyperparams(params, metrics={"hp_metric": float("nan")})
+        else:
+            logger.log_hyperparams(params)
+
+
+def record_choices(cfg: DictConfig) -> None:
+    """Write the config-group choices of this Hydra run (``experiment``, ``debug``, ``hparams_search``) into ``cfg``,
+    so the saved config.yaml names them (their files are ``@package _global_`` overlays that set no key of their own)."""
+    from hydra.core.hydra_config import HydraConfig
+
+    if not HydraConfig.initialized():
+        return
+    choices = HydraConfig.get().runtime.choices
+    for key in ("experiment", "debug", "hparams_search"):
+        if key in cfg and cfg.get(key) is None and choices.get(key) is not None:
+            cfg[key] = choices[key]
+
+
+# ------------------------------------------------------------------------------------------- DDP under Hydra
+#: environment variable holding the running Hydra job (run folder and overrides) for Lightning's DDP children
+DDP_JOB_ENV = "FOURD_HYDRA_JOB"
+
+
+def remember_job_for_ddp_children() -> None:
+    """Record this Hydra job's run folder and overrides in the environment that Lightning's DDP children inherit."""
+    from hydra.core.hydra_config import HydraConfig
+
+    if HydraConfig.initialized():
+        hc = HydraConfig.get()
+        os.environ[DDP_JOB_ENV] = json.dumps({"run_dir": hc.runtime.output_dir, "overrides": list(hc.overrides.task)})
+
+
+def ddp_child_argv(argv: list, environ=os.environ) -> Optional[list]:
+    """For a DDP child process that Lightning started (``LOCAL_RANK`` > 0), the command line of its parent's job.
+
+    Lightning re-runs ``sys.argv`` in each child: with ``-m`` (or a sweeper that sets ``hydra.mode=MULTIRUN``) that
+    would launch the whole sweep again on every rank. The child instead runs exactly its parent's job: the same
+    overrides (a sweeper's chosen values included), in the same run folder, in RUN mode. ``None`` for any other
+    process.
+    """
+    job = environ.get(DDP_JOB_ENV)
+    if job is None or environ.get("LOCAL_RANK", "0") == "0":
+        return None
+    job = json.loads(job)
+    rank = environ["LOCAL_RANK"]
+    return [argv[0], *job["overrides"], "hydra.mode=RUN", f'hydra.run.dir="{job["run_dir"]}"',
+            "hydra.output_subdir=null", f"hydra.job.name=train_ddp_process_{rank}"]
+
+
 def train(cfg: DictConfig, run_dir: Optional[Path] = None) -> dict:
-    """Train ``cfg.model`` on ``cfg.dataset``; returns ``{"run_dir", "last", "best", "metrics"}``.
+    """Train ``cfg.model`` on ``cfg.dataset``; returns ``{"run_dir", "last", "best", "metrics", "global_step",
+    "optimized_metric", "optimized_metric_name"}`` (``optimized_metric``: the last value of ``cfg.optimized_metric``,
+    by default the model's validation metric, or None if it was never logged).
 
     A NaN or infinite loss raises `NonFiniteLossError` (with the path of the last good checkpoint in the log).
     """
     run_dir = Path(run_dir) if run_dir is not None else run_directory(cfg)
+    record_choices(cfg)
     ckpt = resolve_checkpoint(cfg.ckpt_path, cfg, run_dir)
     resumed = read_resume_checkpoint(ckpt, cfg) if ckpt is not None else None
     if cfg.hardware.threads:
@@ -145,17 +320,22 @@ def train(cfg: DictConfig, run_dir: Optional[Path] = None) -> dict:
         ensure_latents(module.latents_file, module.stage1, FourDDataModule(cfg.dataset, seed=cfg.seed, progress=False))
     datamodule = build_datamodule(cfg, module)
     trainer = build_trainer(cfg, run_dir, module.monitor)
+    log_hyperparameters(trainer, cfg)
     last = run_dir / "checkpoints" / "last.ckpt"
     try:
         trainer.fit(module, datamodule=datamodule, ckpt_path=ckpt, weights_only=True)
     except NonFiniteLossError:
         log.error("stopped: non-finite loss; last good checkpoint: %s", last if last.exists() else "none yet")
         raise
-    best, _ = trainer.checkpoint_callbacks
+    best = next((cb.best_model_path for cb in trainer.checkpoint_callbacks if cb.monitor is not None), None)
     n = cfg.trainer.last_every_n_epochs
     saved_at_end = trainer.current_epoch == trainer.max_epochs and trainer.max_epochs % n == 0
     if trainer.global_step > 0 and not cfg.trainer.fast_dev_run and not saved_at_end:
         trainer.save_checkpoint(last)  # stopped mid-epoch (max_steps) or after an epoch that was not a multiple of n
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if torch.is_tensor(v) and v.numel() == 1}
-    return {"run_dir": str(run_dir), "last": str(last) if last.exists() else None, "best": best.best_model_path or None,
-            "metrics": metrics, "global_step": trainer.global_step}
+    name = optimized_metric_name(cfg, module.monitor)
+    if cfg.get("optimized_metric") and name not in metrics and not cfg.trainer.fast_dev_run:
+        raise ValueError(f"optimized_metric={name!r} was never logged; logged metrics: {sorted(metrics)}")
+    return {"run_dir": str(run_dir), "last": str(last) if last.exists() else None, "best": best or None,
+            "metrics": metrics, "global_step": trainer.global_step,
+            "optimized_metric": metrics.get(name), "optimized_metric_name": name}

@@ -1,0 +1,2 @@
+# No optional callbacks (last.ckpt is still written).
+{}
