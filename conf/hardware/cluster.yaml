@@ -1,4 +1,6 @@
-# Several nodes under SLURM (Lightning reads the SLURM environment); set num_nodes and devices per node.
+# Several GPU nodes under SLURM, with hydra/launcher=slurm (one task per GPU: ntasks-per-node = devices, which is
+# what Lightning's SLURMEnvironment checks) or an sbatch script of your own that runs `srun python train.py ...`
+# with --nodes=num_nodes --ntasks-per-node=devices --gpus-per-node=devices.
 accelerator: gpu
 devices: 4
 strategy: ddp

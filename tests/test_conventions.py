@@ -1,0 +1,201 @@
+"""The Lightning + Hydra conventions users expect: Trainer arguments pass through (typos stay errors), loggers and
+callbacks are config groups, hyperparameters reach the loggers, train.py returns its metric to sweepers (Optuna),
+multiruns go through submitit, and -m with DDP runs each job once."""
+
+from __future__ import annotations
+
+import importlib.util
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from conftest import TINY_SDF, tiny_train_overrides
+from fourd.pipeline.training import build_callbacks, build_loggers, build_trainer, ddp_child_argv, train
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _has(module: str) -> bool:
+    return importlib.util.find_spec(module) is not None
+
+
+def _tiny(anime_dir, tmp_path) -> list:
+    return tiny_train_overrides(anime_dir, tmp_path / "cache", tmp_path / "out") + ["model=sdf"] + TINY_SDF
+
+
+# -------------------------------------------------------------------------------------------------- Trainer
+def test_trainer_arguments_pass_through(compose, tmp_path):
+    from lightning.pytorch.profilers import SimpleProfiler
+
+    cfg = compose("train", ["trainer.num_sanity_val_steps=0", "trainer.val_check_interval=0.5",
+                            "trainer.profiler=simple", "trainer.max_epochs=3", "trainer.val_every_n_epochs=2"])
+    trainer = build_trainer(cfg, tmp_path, "val/sdf_l1")
+    assert trainer.num_sanity_val_steps == 0 and trainer.val_check_interval == 0.5
+    assert isinstance(trainer.profiler, SimpleProfiler)
+    assert trainer.max_epochs == 3 and trainer.check_val_every_n_epoch == 2
+    # '+' on a Trainer argument the config leaves unset (null) is applied, not dropped
+    plus = build_trainer(compose("train", ["+trainer.profiler=simple"]), tmp_path, "val/sdf_l1")
+    assert isinstance(plus.profiler, SimpleProfiler)
+    default = build_trainer(compose("train"), tmp_path, "val/sdf_l1")
+    assert default.num_sanity_val_steps == 2  # Lightning's own default where the config says nothing
+
+
+@pytest.mark.parametrize("override,match", [("trainer.num_sanity_val_step=0", "num_sanity_val_step"),
+                                            ("+trainer.max_epochs=3", "max_epochs"),
+                                            ("trainer.check_val_every_n_epoch=2", "check_val_every_n_epoch")])
+def test_trainer_typos_and_duplicates_are_errors(compose, override, match):
+    # a misspelling, '+' on a key that is already set (rejected, never dropped), and Lightning's name for a key
+    # fourd spells differently (trainer.val_every_n_epochs) are all composition errors naming the key
+    with pytest.raises(Exception, match=match):
+        compose("train", [override])
+
+
+def test_new_trainer_key_added_with_plus_is_rejected_at_start(compose, tmp_path):
+    cfg = compose("train", ["+trainer.profilr=simple"])  # Hydra lets '+' add a key past the schema...
+    with pytest.raises(ValueError, match="trainer.profilr is not a lightning.Trainer argument"):
+        build_trainer(cfg, tmp_path, "val/sdf_l1")  # ...so the Trainer's signature rejects it before anything runs
+
+
+# -------------------------------------------------------------------------------------------- config groups
+@pytest.mark.parametrize("logger", ["tensorboard", "csv", "many", "wandb"])
+def test_every_logger_option_builds(compose, tmp_path, logger):
+    cfg = compose("train", [f"logger={logger}"])
+    if logger == "wandb" and not _has("wandb"):
+        with pytest.raises(ValueError, match="logger.wandb"):
+            build_loggers(cfg, tmp_path)
+        pytest.skip("wandb is not installed (pip install -e '.[wandb]'): logger=wandb composes, building it fails clearly")
+    if logger == "wandb":
+        cfg = compose("train", ["logger=wandb", "logger.wandb.offline=true"])
+    names = {type(lg).__name__ for lg in build_loggers(cfg, tmp_path)}
+    expected = {"tensorboard": {"TensorBoardLogger"}, "csv": {"CSVLogger"}, "many": {"TensorBoardLogger", "CSVLogger"},
+                "wandb": {"WandbLogger"}}[logger]
+    assert names == expected
+
+
+def test_callback_groups_fill_the_monitor_and_run_folder(compose, tmp_path):
+    from lightning.pytorch.callbacks import (EarlyStopping, EMAWeightAveraging, LearningRateMonitor, ModelCheckpoint,
+                                             RichProgressBar)
+
+    cfg = compose("train", ["callbacks=[default,ema,early_stopping]"])
+    cbs = build_callbacks(cfg, tmp_path, "val/sdf_l1")
+    by_type = {type(cb): cb for cb in cbs}
+    assert {EarlyStopping, EMAWeightAveraging, LearningRateMonitor, RichProgressBar} <= set(by_type)
+    assert by_type[EarlyStopping].monitor == "val/sdf_l1"
+    best, last = [cb for cb in cbs if isinstance(cb, ModelCheckpoint)]
+    assert best.monitor == "val/sdf_l1" and best.dirpath == str(tmp_path / "checkpoints")
+    assert last.filename == "last" and last.monitor is None
+    # no progress bar when trainer.progress_bar=false; callbacks=none keeps only last.ckpt
+    quiet = build_callbacks(compose("train", ["trainer.progress_bar=false"]), tmp_path, "m")
+    assert not any(isinstance(cb, RichProgressBar) for cb in quiet)
+    only = build_callbacks(compose("train", ["callbacks=none"]), tmp_path, "m")
+    assert len(only) == 1 and only[0].filename == "last"
+    with pytest.raises(ValueError, match="callbacks.bad"):
+        build_callbacks(compose("train", ["+callbacks.bad._target_=no.such.Callback"]), tmp_path, "m")
+
+
+def test_loggers_write_files_with_hyperparameters_and_metric(compose, tmp_path, anime_dir):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    cfg = compose("train", _tiny(anime_dir, tmp_path) + ["logger=many", "model.optimizer.lr=0.000321",
+                                                        "trainer.max_epochs=2"])
+    result = train(cfg, tmp_path / "run")
+    run = tmp_path / "run"
+    # train() returns the optimized metric (by default the model's validation metric)
+    assert result["optimized_metric_name"] == "val/sdf_l1"
+    assert result["optimized_metric"] == result["metrics"]["val/sdf_l1"]
+    # CSV: metrics and the run config as hyperparameters
+    assert "val/sdf_l1" in (run / "csv" / "metrics.csv").read_text().splitlines()[0]
+    assert yaml.safe_load((run / "csv" / "hparams.yaml").read_text())["model.optimizer.lr"] == 0.000321
+    # TensorBoard: hparams.yaml, the hparams plugin's session with the learning rate, hp_metric = the metric
+    assert yaml.safe_load((run / "tensorboard" / "hparams.yaml").read_text())["model.optimizer.lr"] == 0.000321
+    from tensorboard.plugins.hparams import plugin_data_pb2
+
+    acc = EventAccumulator(str(run / "tensorboard"))
+    acc.Reload()
+    content = acc.PluginTagToContent("hparams")
+    session = plugin_data_pb2.HParamsPluginData.FromString(content["_hparams_/session_start_info"])
+    assert session.session_start_info.hparams["model.optimizer.lr"].number_value == pytest.approx(0.000321)
+    hp = acc.Scalars("hp_metric")
+    assert hp[-1].value == pytest.approx(result["optimized_metric"], rel=1e-5)
+    assert any(t.startswith("lr-") for t in acc.Tags()["scalars"])  # the learning-rate monitor
+    # a named optimized_metric that never appears is an error, not a silent None
+    with pytest.raises(ValueError, match="val/nope"):
+        train(compose("train", _tiny(anime_dir, tmp_path) + ["optimized_metric=val/nope"]), tmp_path / "r2")
+
+
+def test_ddp_child_argv_reruns_the_parent_job_only():
+    env = {"FOURD_HYDRA_JOB": '{"run_dir": "/o/multirun/sdf/t/1", "overrides": ["model.optimizer.lr=0.0003"]}'}
+    assert ddp_child_argv(["train.py", "-m", "model.optimizer.lr=1e-4,3e-4"], env) is None  # rank 0
+    assert ddp_child_argv(["train.py", "-m"], dict(env, LOCAL_RANK="0")) is None
+    assert ddp_child_argv(["train.py", "-m"], {"LOCAL_RANK": "1"}) is None  # not started by a fourd job
+    child = ddp_child_argv(["train.py", "-m", "model.optimizer.lr=1e-4,3e-4"], dict(env, LOCAL_RANK="1"))
+    assert child == ["train.py", "model.optimizer.lr=0.0003", "hydra.mode=RUN", 'hydra.run.dir="/o/multirun/sdf/t/1"',
+                     "hydra.output_subdir=null", "hydra.job.name=train_ddp_process_1"]
+
+
+def test_launcher_configs_size_slurm_jobs_from_hardware(compose):
+    if not _has("hydra_plugins.hydra_submitit_launcher"):
+        pytest.skip("hydra-submitit-launcher is not installed (pip install -e '.[cluster]')")
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+
+    with initialize_config_dir(str(REPO / "conf"), version_base="1.3"):
+        cfg = hydra_compose("train", ["hydra/launcher=slurm", "hardware=cluster", "hydra.launcher.partition=gpu"],
+                            return_hydra_config=True)
+    launcher = cfg.hydra.launcher
+    assert launcher.nodes == 2 and launcher.tasks_per_node == 4 and launcher.gpus_per_node == 4
+    assert launcher.partition == "gpu" and launcher._target_.endswith("SlurmLauncher")
+
+
+# -------------------------------------------------------------------------------------- multiruns (train.py)
+def _run_train(args, cwd=REPO, timeout=900):
+    out = subprocess.run([sys.executable, "train.py", *args], cwd=cwd, capture_output=True, text=True, timeout=timeout)
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    return out
+
+
+def _job_folders(output_dir: Path) -> list:
+    sweeps = list((output_dir / "multirun").glob("*/*"))
+    assert len(sweeps) == 1, sweeps  # one multirun folder
+    return sorted(p for p in sweeps[0].iterdir() if p.is_dir() and p.name.isdigit())
+
+
+@pytest.mark.slow
+def test_optuna_sweep_two_trials(tmp_path, anime_dir):
+    if not _has("hydra_plugins.hydra_optuna_sweeper"):
+        pytest.skip("hydra-optuna-sweeper is not installed (pip install -e '.[sweep]')")
+    _run_train(_tiny(anime_dir, tmp_path) + ["hparams_search=sdf_optuna", "hydra.sweeper.n_trials=2",
+                                             "hydra.sweeper.params.dataset.batch_size=choice(2)"])
+    jobs = _job_folders(tmp_path / "out")
+    assert [j.name for j in jobs] == ["0", "1"]
+    configs = [yaml.safe_load((j / "config.yaml").read_text()) for j in jobs]
+    assert all(c["hparams_search"] == "sdf_optuna" and c["optimized_metric"] == "val/sdf_l1" for c in configs)
+    assert configs[0]["model"]["optimizer"]["lr"] != configs[1]["model"]["optimizer"]["lr"]
+    results = yaml.safe_load((jobs[0].parent / "optimization_results.yaml").read_text())
+    assert isinstance(results["best_value"], float) and "model.optimizer.lr" in results["best_params"]
+
+
+@pytest.mark.slow
+def test_submitit_local_multirun_two_jobs(tmp_path, anime_dir):
+    if not _has("hydra_plugins.hydra_submitit_launcher"):
+        pytest.skip("hydra-submitit-launcher is not installed (pip install -e '.[cluster]')")
+    _run_train(["-m", "hydra/launcher=local", "experiment=quickstart"] + _tiny(anime_dir, tmp_path)
+               + ["model.optimizer.lr=1e-4,2e-4"])
+    jobs = _job_folders(tmp_path / "out")
+    assert len(jobs) == 2 and all((j / "checkpoints" / "last.ckpt").exists() for j in jobs)
+    lrs = {yaml.safe_load((j / "config.yaml").read_text())["model"]["optimizer"]["lr"] for j in jobs}
+    assert lrs == {1e-4, 2e-4}
+    assert yaml.safe_load((jobs[0] / "config.yaml").read_text())["experiment"] == "quickstart"
+
+
+@pytest.mark.slow
+def test_multirun_with_ddp_runs_each_job_once(tmp_path, anime_dir):
+    _run_train(["-m", "hardware=ddp_cpu"] + _tiny(anime_dir, tmp_path) + ["model.optimizer.lr=1e-4,2e-4"])
+    out = tmp_path / "out"
+    assert sorted(p.name for p in out.iterdir()) == ["multirun"]  # no stray run folder from a DDP child
+    jobs = _job_folders(out)
+    assert len(jobs) == 2 and all((j / "checkpoints" / "last.ckpt").exists() for j in jobs)
+    assert {yaml.safe_load((j / "config.yaml").read_text())["model"]["optimizer"]["lr"] for j in jobs} == {1e-4, 2e-4}
