@@ -16,7 +16,7 @@ import fourd.config  # noqa: F401  (registers the config schemas)
 from fourd.checkpoints import CheckpointError
 from fourd.config import ConfigError
 from fourd.data.split import DatasetError
-from fourd.pipeline.training import ddp_child_argv, remember_job_for_ddp_children, train
+from fourd.pipeline.training import ddp_child_argv, isolated_ddp_launch, remember_job_for_ddp_children, train
 from fourd.systems.base import NonFiniteLossError
 
 
@@ -24,7 +24,8 @@ from fourd.systems.base import NonFiniteLossError
 def main(cfg: DictConfig) -> Optional[float]:
     remember_job_for_ddp_children()
     try:
-        result = train(cfg)
+        with isolated_ddp_launch():
+            result = train(cfg)
     except (NonFiniteLossError, CheckpointError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)  # one line that names the file or key; no traceback
         sys.exit(1)

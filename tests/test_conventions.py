@@ -151,9 +151,11 @@ def test_launcher_configs_size_slurm_jobs_from_hardware(compose):
 
 
 # -------------------------------------------------------------------------------------- multiruns (train.py)
-def _run_train(args, cwd=REPO, timeout=900):
-    out = subprocess.run([sys.executable, "train.py", *args], cwd=cwd, capture_output=True, text=True, timeout=timeout)
-    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+def _run_train(args, log_file: Path, timeout=900):
+    """Run train.py in a fresh process, as a user would; its output goes to ``log_file``."""
+    out = subprocess.run([sys.executable, "train.py", *args], cwd=REPO, capture_output=True, text=True, timeout=timeout)
+    log_file.write_text(out.stdout + out.stderr)
+    assert out.returncode == 0, f"train.py failed, output in {log_file}:\n{out.stderr[-2000:]}"
     return out
 
 
@@ -167,8 +169,7 @@ def _job_folders(output_dir: Path) -> list:
 def test_optuna_sweep_two_trials(tmp_path, anime_dir):
     if not _has("hydra_plugins.hydra_optuna_sweeper"):
         pytest.skip("hydra-optuna-sweeper is not installed (pip install -e '.[sweep]')")
-    _run_train(_tiny(anime_dir, tmp_path) + ["hparams_search=sdf_optuna", "hydra.sweeper.n_trials=2",
-                                             "hydra.sweeper.params.dataset.batch_size=choice(2)"])
+    _run_train(_tiny(anime_dir, tmp_path) + ["hparams_search=sdf_optuna", "hydra.sweeper.n_trials=2"], tmp_path / "log")
     jobs = _job_folders(tmp_path / "out")
     assert [j.name for j in jobs] == ["0", "1"]
     configs = [yaml.safe_load((j / "config.yaml").read_text()) for j in jobs]
@@ -183,7 +184,7 @@ def test_submitit_local_multirun_two_jobs(tmp_path, anime_dir):
     if not _has("hydra_plugins.hydra_submitit_launcher"):
         pytest.skip("hydra-submitit-launcher is not installed (pip install -e '.[cluster]')")
     _run_train(["-m", "hydra/launcher=local", "experiment=quickstart"] + _tiny(anime_dir, tmp_path)
-               + ["model.optimizer.lr=1e-4,2e-4"])
+               + ["model.optimizer.lr=1e-4,2e-4"], tmp_path / "log")
     jobs = _job_folders(tmp_path / "out")
     assert len(jobs) == 2 and all((j / "checkpoints" / "last.ckpt").exists() for j in jobs)
     lrs = {yaml.safe_load((j / "config.yaml").read_text())["model"]["optimizer"]["lr"] for j in jobs}
@@ -193,7 +194,8 @@ def test_submitit_local_multirun_two_jobs(tmp_path, anime_dir):
 
 @pytest.mark.slow
 def test_multirun_with_ddp_runs_each_job_once(tmp_path, anime_dir):
-    _run_train(["-m", "hardware=ddp_cpu"] + _tiny(anime_dir, tmp_path) + ["model.optimizer.lr=1e-4,2e-4"])
+    _run_train(["-m", "hardware=ddp_cpu"] + _tiny(anime_dir, tmp_path) + ["model.optimizer.lr=1e-4,2e-4"],
+               tmp_path / "log")
     out = tmp_path / "out"
     assert sorted(p.name for p in out.iterdir()) == ["multirun"]  # no stray run folder from a DDP child
     jobs = _job_folders(out)

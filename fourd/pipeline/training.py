@@ -6,6 +6,7 @@ import json
 import logging
 import os
 import time
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Optional
 
@@ -268,6 +269,30 @@ def remember_job_for_ddp_children() -> None:
     if HydraConfig.initialized():
         hc = HydraConfig.get()
         os.environ[DDP_JOB_ENV] = json.dumps({"run_dir": hc.runtime.output_dir, "overrides": list(hc.overrides.task)})
+
+
+#: what Lightning's DDP launcher sets in the launching process and leaves behind
+_DDP_LAUNCH_ENV = ("LOCAL_RANK", "NODE_RANK", "WORLD_SIZE", "MASTER_ADDR", "MASTER_PORT")
+
+
+@contextmanager
+def isolated_ddp_launch():
+    """Run one job, then undo what Lightning's DDP launcher left in this process (its process group, ``LOCAL_RANK``
+    and the other variables above), so the next job of an in-process Hydra multirun starts its own ranks instead of
+    taking ``LOCAL_RANK`` for ranks started externally and waiting on the previous job's exited children.
+    A process that already had ``LOCAL_RANK`` (a DDP child, torchrun) is left alone."""
+    before = {k: os.environ.get(k) for k in _DDP_LAUNCH_ENV}
+    try:
+        yield
+    finally:
+        if before["LOCAL_RANK"] is None:
+            if torch.distributed.is_available() and torch.distributed.is_initialized():
+                torch.distributed.destroy_process_group()
+            for key, value in before.items():
+                if value is None:
+                    os.environ.pop(key, None)
+                else:
+                    os.environ[key] = value
 
 
 def ddp_child_argv(argv: list, environ=os.environ) -> Optional[list]:

@@ -85,7 +85,7 @@ class BaseModule(L.LightningModule):
     def on_train_epoch_start(self) -> None:
         opt = self.optimizers()
         opt = opt[0] if isinstance(opt, list) else opt
-        self.log("train/lr", opt.param_groups[0]["lr"], on_step=False, on_epoch=True, batch_size=1)
+        self.log("train/lr", opt.param_groups[0]["lr"], on_step=False, on_epoch=True, batch_size=1, sync_dist=True)
 
     # ---------------------------------------------------------------------------------------------- TensorBoard
     @property

@@ -56,7 +56,7 @@ class DeformationModule(BaseModule):
         self.check_finite(parts["loss"], parts)
         bs = batch["vertices"].shape[0]
         for k, v in parts.items():
-            self.log(f"train/{k}", v, prog_bar=k == "loss", on_step=True, on_epoch=True, batch_size=bs)
+            self.log(f"train/{k}", v, prog_bar=k == "loss", on_step=True, on_epoch=True, batch_size=bs, sync_dist=True)
         return parts["loss"]
 
     def validation_step(self, batch, batch_idx):

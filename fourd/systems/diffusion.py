@@ -128,7 +128,8 @@ class LatentDiffusionModule(BaseModule):
     def training_step(self, batch, batch_idx):
         parts = self.losses(batch)
         self.check_finite(parts["loss"], parts)
-        self.log("train/loss", parts["loss"], prog_bar=True, on_step=True, on_epoch=True, batch_size=len(batch["latent"]))
+        self.log("train/loss", parts["loss"], prog_bar=True, on_step=True, on_epoch=True, batch_size=len(batch["latent"]),
+                 sync_dist=True)
         return parts["loss"]
 
     def validation_step(self, batch, batch_idx):
