@@ -201,3 +201,17 @@ def test_multirun_with_ddp_runs_each_job_once(tmp_path, anime_dir):
     jobs = _job_folders(out)
     assert len(jobs) == 2 and all((j / "checkpoints" / "last.ckpt").exists() for j in jobs)
     assert {yaml.safe_load((j / "config.yaml").read_text())["model"]["optimizer"]["lr"] for j in jobs} == {1e-4, 2e-4}
+
+
+def test_ema_and_early_stopping_train(compose, tmp_path, anime_dir):
+    import torch
+
+    cfg = compose("train", _tiny(anime_dir, tmp_path) + ["callbacks=[default,ema,early_stopping]",
+                                                        "callbacks.early_stopping.patience=1", "trainer.max_epochs=6",
+                                                        "model.optimizer.lr=0.0"])  # lr 0: no improvement, stops
+    result = train(cfg, tmp_path / "run")
+    ckpt = torch.load(result["last"], weights_only=True)
+    assert any(k.startswith("EMAWeightAveraging") for k in ckpt["callbacks"])
+    assert any(k.startswith("EarlyStopping") for k in ckpt["callbacks"])
+    assert ckpt["epoch"] < 5  # early stopping ended the run before max_epochs
+    assert ckpt["global_step"] == result["global_step"]  # last.ckpt still holds the final state

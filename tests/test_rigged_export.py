@@ -139,3 +139,49 @@ def test_both_glbs_pass_the_khronos_validator(tmp_path):
     for name, path in files.items():
         issues = gltf_validator.validate(path)
         assert issues["numErrors"] == 0 and issues["numWarnings"] == 0, (name, issues["messages"][:5])
+
+
+_BLENDER_SCRIPT = """
+import sys, bpy, numpy as np
+np.bool = bool  # Debian's Blender 3.4 glTF importer still uses np.bool, which numpy 1.24 removed
+path, out, fps, count = sys.argv[sys.argv.index("--") + 1:]
+bpy.ops.wm.read_factory_settings(use_empty=True)
+bpy.ops.import_scene.gltf(filepath=path)
+sc = bpy.context.scene
+mesh = next(o for o in bpy.data.objects if o.type == "MESH")
+arm = [o for o in bpy.data.objects if o.type == "ARMATURE"]
+frames = []
+for k in range(int(count)):
+    t = k / float(fps) * sc.render.fps / sc.render.fps_base
+    sc.frame_set(int(t), subframe=t - int(t))
+    ev = mesh.evaluated_get(bpy.context.evaluated_depsgraph_get())
+    frames.append([(ev.matrix_world @ v.co)[:] for v in ev.to_mesh().vertices])
+    ev.to_mesh_clear()
+np.savez(out, frames=np.array(frames), bones=len(arm[0].data.bones) if arm else 0,
+         smooth=all(p.use_smooth for p in mesh.data.polygons))
+"""
+
+
+@pytest.mark.slow
+def test_blender_plays_both_glbs(tmp_path):
+    import shutil
+    import subprocess
+
+    if shutil.which("blender") is None:
+        pytest.skip("blender is not installed (apt-get install blender python3-numpy)")
+    v0, faces, w, c, tr = _rig(4, 6, 4, seed=11, subdiv=1)
+    expected = _lbs(v0, w, c, tr)
+    script = tmp_path / "import.py"
+    script.write_text(_BLENDER_SCRIPT)
+    files = {"rigged": write_rigged_glb(tmp_path / "r.glb", v0, faces, w, c, tr, fps=10).path,
+             "morph": write_animated_glb(tmp_path / "m.glb", MeshSequence(expected.astype(np.float32), faces), fps=10)}
+    for name, path in files.items():
+        out = tmp_path / f"{name}.npz"
+        run = subprocess.run(["blender", "-b", "--python-exit-code", "1", "--python", str(script), "--", str(path),
+                              str(out), "10", "4"], capture_output=True, text=True, timeout=300)
+        assert run.returncode == 0, run.stdout[-2000:] + run.stderr[-2000:]
+        got = np.load(out)
+        frames = got["frames"][..., [0, 2, 1]] * np.array([1, 1, -1])  # Blender's Z-up back to glTF's Y-up
+        assert np.abs(frames - expected).max() < 1e-4, name  # Blender's skinning / morphing = fourd's LBS
+        assert bool(got["smooth"])  # vertex normals: smooth shading
+        assert int(got["bones"]) == (6 if name == "rigged" else 0)  # one bone per part
