@@ -12,7 +12,7 @@ import trimesh
 
 import gltf_validator
 from fourd.data.formats import FormatError, MeshSequence
-from fourd.io import Rig, export_sequence, read_animated_glb, read_skinned_glb, write_animated_glb, write_rigged_glb
+from fourd.io import RiggedMotion, export_sequence, read_animated_glb, read_skinned_glb, write_animated_glb, write_rigged_glb
 from fourd.io.skinned import top_weights
 from fourd.ops.lbs import linear_blend_skinning
 
@@ -111,7 +111,7 @@ def test_rigged_glb_rejects_bad_input(tmp_path):
 def test_export_sequence_writes_both_glbs_of_one_motion(tmp_path):
     v0, faces, w, c, tr = _rig(5, 6, 4, seed=2)
     seq = MeshSequence(_lbs(v0, w, c, tr).astype(np.float32), faces)
-    out = export_sequence(seq, tmp_path, "walk", formats=["glb", "rigged_glb"], rig=Rig(v0, w, c, tr), fps=6)
+    out = export_sequence(seq, tmp_path, "walk", formats=["glb", "rigged_glb"], rig=RiggedMotion(v0, w, c, tr), fps=6)
     morph, _ = read_animated_glb(out["glb"])
     skinned, times = read_skinned_glb(out["rigged_glb"])
     assert out["rigged_glb"].name == "walk.rigged.glb"

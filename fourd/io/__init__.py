@@ -1,6 +1,6 @@
 """Exporters (per-frame OBJ/PLY, animated GLB, rigged GLB, .anime, npz), user mesh / point-cloud loading, headless previews."""
 
-from fourd.io.export import Rig, export_sequence, load_mesh, load_point_cloud, write_frame
+from fourd.io.export import RiggedMotion, export_sequence, load_mesh, load_point_cloud, write_frame
 from fourd.io.gltf import read_animated_glb, vertex_normals, write_animated_glb
 from fourd.io.skinned import RigReport, read_skinned_glb, write_rigged_glb
 from fourd.io.preview import (
@@ -17,7 +17,7 @@ from fourd.io.preview import (
 )
 
 __all__ = [
-    "Rig",
+    "RiggedMotion",
     "RigReport",
     "export_sequence",
     "write_rigged_glb",

@@ -30,7 +30,7 @@ __all__ = [
     "EXPORT_FORMATS",
     "MESH_EXTENSIONS",
     "POINT_CLOUD_EXTENSIONS",
-    "Rig",
+    "RiggedMotion",
     "export_sequence",
     "write_frame",
     "load_mesh",
@@ -45,7 +45,7 @@ POINT_CLOUD_EXTENSIONS = (".ply", ".xyz", ".npy", ".npz", ".obj")
 
 
 @dataclass
-class Rig:
+class RiggedMotion:
     """A sequence's deformation representation: rest vertices v0 (N, 3), skinning weights (N, K), part centres
     (K, 3) and per-frame part transforms (T, K, 7) ``[t, q]`` (numpy arrays or torch tensors)."""
 
@@ -90,7 +90,7 @@ def export_sequence(
     formats: Iterable[str] = ("glb", "obj", "anime", "npz"),
     fps: float = 10.0,
     loop: bool = True,
-    rig: Optional[Rig] = None,
+    rig: Optional[RiggedMotion] = None,
 ) -> Dict[str, Union[Path, List[Path]]]:
     """Export ``seq`` (vertices (T, N, 3) float32, faces (F, 3) int64) in each of ``formats``.
 
@@ -106,7 +106,7 @@ def export_sequence(
     if unknown:
         raise ValueError(f"export_sequence: unknown formats {unknown}; choose from {EXPORT_FORMATS}")
     if "rigged_glb" in formats and rig is None:
-        raise ValueError("export_sequence: format 'rigged_glb' needs rig=Rig(v0, weights, centers, transforms)")
+        raise ValueError("export_sequence: format 'rigged_glb' needs rig=RiggedMotion(v0, weights, centers, transforms)")
     if not name or Path(name).name != name or name in (".", ".."):
         raise ValueError(f"export_sequence: name must be a plain file name, got {name!r}")
     if not np.isfinite(seq.vertices).all():
