@@ -40,7 +40,10 @@ def test_every_target_in_the_configs_is_allowed():
     """The allowlist covers what the project's own configs build, so refusing everything else costs nothing."""
     seen = set()
     for path in Path(CONF_DIR).rglob("*.yaml"):
-        seen |= set(_targets(OmegaConf.to_container(OmegaConf.load(path), resolve=False)))
+        node = OmegaConf.to_container(OmegaConf.load(path), resolve=False)
+        if isinstance(node, dict):
+            node.pop("hydra", None)  # sweepers and their samplers (hparams_search/): Hydra's, never in a checkpoint
+        seen |= set(_targets(node))
     seen = {t for t in seen if not t.startswith(("hydra", "lightning"))}  # launchers, loggers: never from files
     assert seen and seen <= ALLOWED_TARGETS, seen - ALLOWED_TARGETS
 
