@@ -228,8 +228,14 @@ class HardwareConfig:
 
 
 @dataclass
-class _FourdTrainerKeys:
-    """The Trainer keys with fourd's own defaults or meanings; `TrainerConfig` adds every other Trainer argument."""
+class TrainerConfig:
+    """``trainer.*``: fourd's own keys, then every other `lightning.Trainer` argument, passed through as given.
+
+    The pass-through keys default to null, meaning "Lightning's default" (they are left out of the Trainer call), so
+    ``trainer.num_sanity_val_steps=0`` works and ``trainer.num_sanity_val_step=0`` is an error naming the key. The
+    list is the Trainer's signature less the arguments set elsewhere (`TRAINER_ARGS_SET_ELSEWHERE`); a test keeps
+    the two equal (kept by hand so that importing this module does not import Lightning).
+    """
 
     max_epochs: int = 100
     max_steps: int = -1
@@ -247,35 +253,38 @@ class _FourdTrainerKeys:
     deterministic: bool = False
     #: Lightning's enable_progress_bar; false also leaves out the progress-bar callback of callbacks=default
     progress_bar: bool = True
+    # ---- passed through to lightning.Trainer when not null
+    min_epochs: Any = None
+    min_steps: Any = None
+    max_time: Any = None
+    limit_test_batches: Any = None
+    limit_predict_batches: Any = None
+    overfit_batches: Any = None
+    val_check_interval: Any = None
+    num_sanity_val_steps: Any = None
+    enable_model_summary: Any = None
+    gradient_clip_algorithm: Any = None
+    benchmark: Any = None
+    inference_mode: Any = None
+    use_distributed_sampler: Any = None
+    profiler: Any = None
+    detect_anomaly: Any = None
+    barebones: Any = None
+    sync_batchnorm: Any = None
+    reload_dataloaders_every_n_epochs: Any = None
+    enable_autolog_hparams: Any = None
+    model_registry: Any = None
 
 
-#: Trainer arguments set elsewhere: by hardware/, by logger/ and callbacks/, by fourd's own names above
+#: Trainer arguments set elsewhere: by hardware/, by logger/ and callbacks/, by fourd's own names in TrainerConfig
 TRAINER_ARGS_SET_ELSEWHERE = {
     "self", "accelerator", "strategy", "devices", "num_nodes", "precision", "logger", "callbacks", "plugins",
     "default_root_dir", "enable_checkpointing", "enable_progress_bar", "check_val_every_n_epoch",
 }
-
-
-def _with_trainer_arguments(base: type) -> type:
-    """`base` plus one ``Any`` field per remaining `lightning.Trainer` argument, defaulting to the Trainer's default:
-    ``trainer.num_sanity_val_steps=0`` passes through, ``trainer.num_sanity_val_step=0`` is an error naming the key."""
-    import inspect
-    from dataclasses import fields, make_dataclass
-
-    from lightning import Trainer
-
-    own = {f.name for f in fields(base)}
-    extra = []
-    for name, param in inspect.signature(Trainer.__init__).parameters.items():
-        if name in own or name in TRAINER_ARGS_SET_ELSEWHERE or param.kind not in (param.POSITIONAL_OR_KEYWORD, param.KEYWORD_ONLY):
-            continue
-        default = param.default if isinstance(param.default, (type(None), bool, int, float, str)) else None
-        extra.append((name, Any, field(default=default)))
-    return make_dataclass("TrainerConfig", extra, bases=(base,))
-
-
-#: ``trainer.*``: fourd's keys (above) and every other `lightning.Trainer` argument, passed through as given
-TrainerConfig = _with_trainer_arguments(_FourdTrainerKeys)
+#: TrainerConfig's keys that fourd always passes (the others only when not null)
+FOURD_TRAINER_KEYS = ("max_epochs", "max_steps", "val_every_n_epochs", "last_every_n_epochs", "log_every_n_steps",
+                      "gradient_clip_val", "accumulate_grad_batches", "fast_dev_run", "limit_train_batches",
+                      "limit_val_batches", "deterministic", "progress_bar")
 
 
 @dataclass

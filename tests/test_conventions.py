@@ -43,6 +43,22 @@ def test_trainer_arguments_pass_through(compose, tmp_path):
     assert default.num_sanity_val_steps == 2  # Lightning's own default where the config says nothing
 
 
+def test_trainer_schema_covers_the_trainer_signature():
+    """TrainerConfig lists every lightning.Trainer argument not set elsewhere (by hand, so fourd.config stays cheap to
+    import): a Lightning upgrade that adds one fails here instead of making it unreachable."""
+    import inspect
+    from dataclasses import fields
+
+    import lightning
+
+    from fourd.config import FOURD_TRAINER_KEYS, TRAINER_ARGS_SET_ELSEWHERE, TrainerConfig
+
+    trainer_args = set(inspect.signature(lightning.Trainer.__init__).parameters) - TRAINER_ARGS_SET_ELSEWHERE
+    mine = {f.name for f in fields(TrainerConfig)} - {"val_every_n_epochs", "last_every_n_epochs", "progress_bar"}
+    assert trainer_args == mine, (trainer_args - mine, mine - trainer_args)
+    assert all(f.default is None for f in fields(TrainerConfig) if f.name not in FOURD_TRAINER_KEYS)
+
+
 @pytest.mark.parametrize("override,match", [("trainer.num_sanity_val_step=0", "num_sanity_val_step"),
                                             ("+trainer.max_epochs=3", "max_epochs"),
                                             ("trainer.check_val_every_n_epoch=2", "check_val_every_n_epoch")])

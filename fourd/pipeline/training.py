@@ -168,14 +168,17 @@ _TRAINER_RENAMES = {"val_every_n_epochs": "check_val_every_n_epoch", "progress_b
 
 
 def trainer_arguments(cfg: DictConfig) -> dict:
-    """``cfg.trainer`` as `lightning.Trainer` keyword arguments; a key the Trainer does not take is an error."""
+    """``cfg.trainer`` as `lightning.Trainer` keyword arguments: fourd's keys always (renamed where fourd spells them
+    its own way), every other key when it is not null; a key the installed Trainer does not take is an error."""
     import inspect
+
+    from fourd.config import FOURD_TRAINER_KEYS
 
     accepted = set(inspect.signature(L.Trainer.__init__).parameters)
     args = {}
     for key, value in OmegaConf.to_container(cfg.trainer, resolve=True).items():
         arg = _TRAINER_RENAMES.get(key, key)
-        if arg is None:
+        if arg is None or (value is None and key not in FOURD_TRAINER_KEYS):
             continue
         if arg not in accepted:
             raise ValueError(f"trainer.{key} is not a lightning.Trainer argument")
