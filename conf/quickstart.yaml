@@ -63,7 +63,7 @@ samples:
   num_frames: 16
   resolution: 96
   seed: 0
-  formats: [glb, obj, anime, npz]
+  formats: [glb, rigged_glb, obj, anime, npz]
 retarget:
   split: test
   motion: biped003_walk2                  # this sequence's motion goes onto the shapes below

@@ -343,3 +343,21 @@ def test_missing_checkpoint_is_a_clear_error(compose, tmp_path):
                                "command.shape=x", "command.motion=y"])
     with pytest.raises((FileNotFoundError, ValueError), match="gone"):
         run_command(cfg, tmp_path / "run2")
+
+
+def test_sample_command_writes_a_rigged_glb_that_skins_like_the_sequence(compose, surface_checkpoints, tmp_path):
+    """command=sample's rigged_glb: the glTF skin of each sample (rest mesh, weights, centres, transforms); read back,
+    it skins to the exported sequence."""
+    from fourd.io.skinned import read_skinned_glb
+
+    cfg = compose("evaluate", ["command=sample", f"command.checkpoint={surface_checkpoints['diffusion']}",
+                               "command.num_samples=1", "command.num_frames=4", "command.formats=[rigged_glb,npz]"]
+                  + SMALL)
+    result = run_command(cfg, tmp_path)
+    rec = result["samples"][0]
+    assert rec["error"] is None and rec["files"]["rigged_glb"].endswith(".rigged.glb")
+    with np.load(rec["files"]["npz"]) as data:
+        vertices = data["vertices"]
+    back, _ = read_skinned_glb(rec["files"]["rigged_glb"])
+    assert back.vertices.shape == vertices.shape  # (T, N, 3)
+    np.testing.assert_allclose(back.vertices, vertices, atol=1e-4)  # K = 4 parts: the top 4 drop nothing

@@ -23,7 +23,7 @@ condition_points: 2048    # points of a condition file (surface samples of a mes
                           # fewer points is resampled with repetition, with a warning)
 box_size: 0.9             # condition files are normalised like the training data: largest side -> box_size
 dataset_source: config    # test_split items from: config (evaluate's dataset=...) | checkpoint (its training dataset)
-formats: [glb, obj, anime, npz]
+formats: [glb, rigged_glb, obj, anime, npz]   # rigged_glb: a glTF skin, one joint per part (Blender: an armature)
 subdir: samples           # exports go to <run folder>/<subdir>/
 fps: 10
 preview_frames: 6

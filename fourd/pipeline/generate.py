@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 from fourd.data.formats import MeshSequence
+from fourd.io.export import RiggedMotion
 
 __all__ = ["Sample", "generate", "decode_sample", "GENERATION_MODES"]
 
@@ -43,6 +44,8 @@ class Sample:
     extract_seconds: time spent in mesh extraction (one extraction, or T of them in ``per_frame`` mode).
     total_seconds: this sample's share of the diffusion sampling (batch time / num) + extraction + skinning.
     error: None, or the reason there is no sequence.
+    rig: the sample's deformation representation (rest vertices, weights, part centres, transforms (T, K, 7)),
+        what the rigged GLB export writes as a glTF skin; None without a surface or in ``per_frame`` mode.
     """
 
     sequence: Optional[MeshSequence]
@@ -51,6 +54,7 @@ class Sample:
     extract_seconds: float
     total_seconds: float
     error: Optional[str] = None
+    rig: Optional[RiggedMotion] = None
 
 
 @torch.inference_mode()
@@ -58,7 +62,8 @@ def decode_sample(stage1, shape: torch.Tensor, motion: torch.Tensor, times: torc
                   resolution: int = 128, method: str = "hierarchical", mode: str = "ours",
                   batch_points: int = 65536, precision: str = "fp32") -> Dict[str, object]:
     """Decode one latent with timing through a `Stage1`: shape (Ds,), motion (K, Dm), times (T,) float in [0, 1] ->
-    ``{"sequence": MeshSequence, "weights": (N, K) float32, "extract_seconds": float}``.
+    ``{"sequence": MeshSequence, "weights": (N, K) float32, "extract_seconds": float}`` and, in ``ours`` mode,
+    ``"rig"``: the `RiggedMotion` (rest vertices, weights, centres, transforms) that skinned it.
 
     ``mode="ours"``: one frame-0 extraction, skinned at every t (`Stage1.decode`, with the timing and weights).
     ``mode="per_frame"``: the timing baseline, one extraction per frame, each skinned with its own frame's
@@ -74,8 +79,11 @@ def decode_sample(stage1, shape: torch.Tensor, motion: torch.Tensor, times: torc
         v0, faces, seconds = stage1.extract(shape, **opts)
         rig = stage1.rig(v0)
         verts = stage1.animate(v0, motion, times, rig=rig)
-        return {"sequence": MeshSequence(verts.cpu().numpy(), faces), "weights": rig.weights.cpu().numpy(),
-                "extract_seconds": seconds}
+        weights = rig.weights.cpu().numpy()
+        rigged = RiggedMotion(v0.cpu().numpy(), weights, rig.centers.cpu().numpy(),
+                              stage1.pose(motion, times, rig).cpu().numpy())
+        return {"sequence": MeshSequence(verts.cpu().numpy(), faces), "weights": weights,
+                "extract_seconds": seconds, "rig": rigged}
     frames, seconds, faces0, weights0 = [], 0.0, None, None
     for i in range(len(times)):
         v_t, f_t, s = stage1.extract(shape, **opts)  # a 4D field would be queried at times[i] here
@@ -145,5 +153,6 @@ def generate(module, num: int, *, num_frames: int = 16, resolution: int = 128, s
         seq = dec["sequence"]
         error = None if np.isfinite(seq.vertices).all() else "the skinned vertices contain NaN or inf"
         out.append(Sample(seq if error is None else None, dec["weights"] if error is None else None, latent,
-                          dec["extract_seconds"], sample_share + time.perf_counter() - t1, error))
+                          dec["extract_seconds"], sample_share + time.perf_counter() - t1, error,
+                          dec.get("rig") if error is None else None))
     return out

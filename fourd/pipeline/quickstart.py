@@ -68,7 +68,7 @@ def run(cfg) -> dict:
         if sample.sequence is None:
             log.warning("sample %d: %s", i, sample.error)
             continue
-        export_sequence(sample.sequence, out, f"sample_{i:03d}", formats=list(s.formats))
+        export_sequence(sample.sequence, out, f"sample_{i:03d}", formats=list(s.formats), rig=sample.rig)
         save_gif(out / f"sample_{i:03d}.gif", sample.sequence)
         good.append((f"sample {i}", sample.sequence))
     if good:

@@ -136,6 +136,13 @@ class Stage1(nn.Module):
         return Rig(rig.weights[0], rig.centers[0])
 
     @torch.inference_mode()
+    def pose(self, motion: Tensor, times: Tensor, rig: Rig) -> Tensor:
+        """The part transforms (T, K, 7) ``[t, q]`` of motion (K, Dm) at times (T,) for a rig of (N, K), (K, 3)
+        (what :meth:`animate` skins with; the rigged GLB export's joint animation)."""
+        times = torch.as_tensor(times, dtype=torch.float32, device=rig.centers.device)
+        return self.deformation.decode_transforms(motion[None], times[None], centers=rig.centers[None])[0]
+
+    @torch.inference_mode()
     def animate(self, v0: Tensor, motion: Tensor, times: Tensor, *, rig: Optional[Rig] = None) -> Tensor:
         """Skin v0 (N, 3) with motion (K, Dm) at times (T,) -> (T, N, 3); the rig comes from ``v0`` itself
         (``rig``: that rig, already computed by :meth:`rig`)."""

@@ -98,6 +98,8 @@ def _resolve(spec: str, c, items: _Items, *,
 def run(cfg, run_dir: Path) -> dict:
     c = cfg.command
     check_resolution(c)
+    if "rigged_glb" in c.formats:
+        raise ValueError("command.formats: rigged_glb is only written by command=sample so far; use glb here")
     stage1 = Stage1.from_checkpoints(c.sdf or None, c.deformation, device=command_device(cfg), prefer=c.prefer)
     trained_on = stage1.sources["deformation"].get("dataset") or {}
     motion_frames = c.motion_frames

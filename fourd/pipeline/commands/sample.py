@@ -52,10 +52,12 @@ def command_dataset(cfg, checkpoint_config: Optional[dict]):
     raise ValueError(f"command.dataset_source must be 'config' or 'checkpoint', got {source!r}")
 
 
-def write_item(out_dir: Path, name: str, seq: MeshSequence, rows: List[Tuple[str, object]], c) -> Dict[str, object]:
-    """Export one sequence (``c.formats`` under ``out_dir/samples`` or ``c.subdir``) with a PNG strip of ``rows``
-    and a GIF of ``seq`` under ``out_dir/previews``; returns the written paths as strings."""
-    files = export_sequence(seq, out_dir / c.subdir, name, formats=list(c.formats), fps=float(c.fps))
+def write_item(out_dir: Path, name: str, seq: MeshSequence, rows: List[Tuple[str, object]], c,
+               rig=None) -> Dict[str, object]:
+    """Export one sequence (``c.formats`` under ``out_dir/samples`` or ``c.subdir``; ``rigged_glb`` needs ``rig``, a
+    `fourd.io.export.RiggedMotion`) with a PNG strip of ``rows`` and a GIF of ``seq`` under ``out_dir/previews``;
+    returns the written paths as strings."""
+    files = export_sequence(seq, out_dir / c.subdir, name, formats=list(c.formats), fps=float(c.fps), rig=rig)
     written = {k: ([str(p) for p in v] if isinstance(v, list) else str(v)) for k, v in files.items()}
     previews = out_dir / "previews"
     written["png"] = str(save_comparison(previews / f"{name}.png", rows, num_frames=int(c.preview_frames),
@@ -167,7 +169,7 @@ def run(cfg, run_dir: Path) -> dict:
                 rows = [(f"{name}", seq)]
                 if pts is not None:
                     rows.append((f"condition: {label}", np.repeat(pts[None], min(seq.num_frames, int(c.preview_frames)), 0)))
-                rec["files"] = write_item(run_dir, name, seq, rows, c)
+                rec["files"] = write_item(run_dir, name, seq, rows, c, rig=smp.rig)
                 rec.update(num_vertices=seq.num_vertices, num_faces=int(len(seq.faces)), num_frames=seq.num_frames)
                 overview += rows
             latent_file = run_dir / c.subdir / f"{name}_latent.npz"
