@@ -22,6 +22,21 @@ CONF_DIR = Path(__file__).resolve().parents[2] / "conf"
 log = logging.getLogger("fourd.quickstart")
 
 
+STAGES = ("sdf", "deformation", "diffusion", "diffusion_conditional")
+
+
+def stage_overrides(cfg, stage: str) -> list:
+    """The Hydra overrides of conf/train.yaml that make quickstart stage ``stage`` (one of `STAGES`), without the
+    stage-1 checkpoint paths that stage 2 adds. One home for the composition: the quickstart, its tests and the
+    benchmarks that train "the quickstart's SDF" all call this."""
+    if stage not in STAGES:
+        raise ValueError(f"quickstart stage must be one of {STAGES}, got {stage!r}")
+    common = [f"dataset={cfg.dataset}", f"output_dir={cfg.output_dir}", *cfg.common]
+    if stage == "diffusion_conditional":
+        return common + list(cfg.diffusion) + list(cfg.conditional.overrides)
+    return common + list(cfg[stage])
+
+
 def _train(stage_overrides, run_dir: Path) -> dict:
     from hydra import compose, initialize_config_dir
 
@@ -49,17 +64,16 @@ def run(cfg) -> dict:
     root = Path(cfg.output_dir) / "quickstart" / time.strftime("%Y-%m-%d_%H-%M-%S")
     root.mkdir(parents=True, exist_ok=True)
     summary = {"run_dir": str(root)}
-    common = [f"dataset={cfg.dataset}", f"output_dir={cfg.output_dir}", *cfg.common]
     t_start = time.perf_counter()
-    sdf = _train(common + list(cfg.sdf), root / "sdf")
-    deformation = _train(common + list(cfg.deformation), root / "deformation")
+    sdf = _train(stage_overrides(cfg, "sdf"), root / "sdf")
+    deformation = _train(stage_overrides(cfg, "deformation"), root / "deformation")
     stage1 = [f"model.stage1.sdf={sdf['use']}", f"model.stage1.deformation={deformation['use']}"]
     sizes = _latent_layout(sdf["use"], deformation["use"])
-    diffusion = _train(common + list(cfg.diffusion) + stage1 + sizes, root / "diffusion")
+    diffusion = _train(stage_overrides(cfg, "diffusion") + stage1 + sizes, root / "diffusion")
     summary["stages"] = {"sdf": sdf, "deformation": deformation, "diffusion": diffusion}
     if cfg.conditional.enabled:
         summary["stages"]["diffusion_conditional"] = _train(
-            common + list(cfg.diffusion) + list(cfg.conditional.overrides) + stage1 + sizes,
+            stage_overrides(cfg, "diffusion_conditional") + stage1 + sizes,
             root / "diffusion_conditional")
 
     module = load_module(diffusion["use"], expected=LatentDiffusionModule)

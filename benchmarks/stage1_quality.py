@@ -1,0 +1,352 @@
+"""What the quickstart's stage-1 representations reconstruct after a training budget, on held-out sequences.
+
+Composes the quickstart's SDF and deformation stages exactly as the quickstart does
+(`fourd.pipeline.quickstart.stage_overrides` on conf/train.yaml), plus any Hydra overrides given, trains each with
+Lightning for a budget of ``--minutes`` (no validation, no checkpoints), then measures on the first ``--items``
+items of the test split (issue 15's table):
+
+* frame-0 volumetric IoU of the decoded mesh (one extraction at ``--resolution``) against the ground-truth
+  occupancy, and its Chamfer-L1 (`fourd.eval.metrics.iou_from_mesh`, `chamfer_l1`);
+* the correspondence error (`correspondence_error`, with the ground-truth faces) of the ground-truth frame-0
+  vertices (the whole mesh) skinned by the motion encoded from the item's sampled vertex tracks, beside the same
+  error for holding frame 0 still;
+* the same ratio (skinned / still) on the sequences whose root stays in place: the centroid never travels more than
+  ``--in-place`` of the frame-0 bounding-box diagonal (idle, wave, peck, ...);
+* skinning parts in use: parts that are the strongest weight of at least 1% of the mesh's vertices (mean per item,
+  and the fewest over the items of each body plan).
+
+Each number is the mean over items; the table shows mean ± std over ``--seeds``, for every ``--splits`` entry:
+``sequence`` is the cached split (identities seen in training, other motions), ``identity`` splits by identity
+(``dataset.split.group_by=identity``: identities never seen in training), made in memory from the same cache so
+no split file is rewritten. It also prints where a training step's time goes (one profiled pass of
+``--profile-steps`` steps on a fresh network: data loading, encoder, plane auto-encoder, decoder MLP, backward for
+the SDF; data, skinning predictor, motion encoder, transformation decoder + skinning, backward for the deformation).
+
+The budget's clock (``--clock``): ``cpu`` (the default) counts the training process's CPU time
+(``time.process_time()``) divided by the torch thread count. On a machine shared with other jobs a wall-clock
+budget buys whatever the other jobs leave over, so the same setting trains for a different number of steps from one
+run to the next and two settings compared side by side are not given the same work; CPU time per thread is what
+the training did, and on an idle machine it equals the wall time of the same run. ``wall`` is the plain wall clock.
+The steps each run made are printed beside its numbers.
+
+    python benchmarks/stage1_quality.py --minutes 2 --seeds 0 1 2
+    python benchmarks/stage1_quality.py --stages sdf --minutes 3 --sdf model.net.plane_resolution=64
+    python benchmarks/stage1_quality.py --stages deformation --deformation model.skinning_temperature=0.5
+
+Generates and preprocesses the quickstart data on first use (as the quickstart does). Run it under ``nice``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import logging
+import re
+import sys
+import time
+from pathlib import Path
+
+import hydra
+import lightning as L
+import numpy as np
+import torch
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import fourd.config  # noqa: E402,F401  (registers the config schemas)
+from fourd.data.datamodule import SPLITS, FourDDataModule, FourDDataset  # noqa: E402
+from fourd.data.preprocess import make_split  # noqa: E402
+from fourd.eval.metrics import chamfer_l1, correspondence_error, iou_from_mesh  # noqa: E402
+from fourd.ops.mesh_sdf import interpolate_surface, sample_surface  # noqa: E402
+from fourd.pipeline.quickstart import stage_overrides  # noqa: E402
+from fourd.systems.stage1 import extract_surface  # noqa: E402
+from fourd.systems.deformation import deform_mesh  # noqa: E402
+
+
+def quickstart_config(stage: str, overrides) -> "OmegaConf":
+    """The train config of the quickstart's ``stage`` with ``overrides`` on top; data paths made absolute."""
+    q = OmegaConf.load(ROOT / "conf" / "quickstart.yaml")
+    with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose("train", [*stage_overrides(q, stage), *overrides])
+    for key in ("data_dir", "cache_dir"):
+        cfg.dataset[key] = str(ROOT / cfg.dataset[key])
+    return cfg
+
+
+def datamodule(cfg, group_by: str, seed: int) -> FourDDataModule:
+    """The stage's data module; ``group_by`` other than the cached split's is made in memory from the same cache."""
+    dm = FourDDataModule(cfg.dataset, seed=seed, progress=False)
+    dm.setup()
+    if group_by == cfg.dataset.split.group_by:
+        return dm
+    index = json.loads((dm.cache_dir / "index.json").read_text())
+    split_cfg = copy.copy(dm.cfg.split)
+    split_cfg.group_by = group_by
+    key = "name" if group_by == "sequence" else "identity"
+    groups = make_split(sorted({s[key] for s in index["sequences"]}), split_cfg)
+    lookup = {g: part for part, gs in groups.items() for g in gs}
+    for part in SPLITS:
+        names = [i for s in index["sequences"] if lookup[s[key]] == part for i in s["items"]]
+        dm.datasets[part] = FourDDataset(dm.cache_dir / "items", names, sdf_points=dm.cfg.sdf_points_per_item,
+                                         occupancy_points=dm.cfg.occupancy_points_per_item,
+                                         train=part == "train", seed=seed)
+    return dm
+
+
+class Budget(L.Callback):
+    """Stops training once ``seconds`` of the clock are spent (checked after every step).
+
+    ``clock="cpu"``: this process's CPU time divided by torch's intra-op thread count (see the module docstring);
+    ``"wall"``: wall time.
+    """
+
+    def __init__(self, seconds: float, clock: str = "cpu"):
+        if clock not in ("cpu", "wall"):
+            raise ValueError(f"clock must be 'cpu' or 'wall', got {clock!r}")
+        self.seconds, self.clock = float(seconds), clock
+        self.start = None
+
+    def now(self) -> float:
+        if self.clock == "wall":
+            return time.perf_counter()
+        return time.process_time() / torch.get_num_threads()
+
+    def spent(self) -> float:
+        return self.now() - self.start
+
+    def on_train_start(self, trainer, module) -> None:
+        self.start = self.now()
+
+    def on_train_batch_end(self, trainer, module, outputs, batch, batch_idx) -> None:
+        if self.spent() >= self.seconds:
+            trainer.should_stop = True
+
+
+def train_stage(cfg, dm, *, seconds: float, clock: str, max_steps: int = -1):
+    """Build the stage's module from ``cfg`` and train it for the budget; returns (module, info)."""
+    L.seed_everything(int(cfg.seed), workers=True)
+    module = hydra.utils.instantiate(cfg.model)
+    budget = Budget(seconds, clock)
+    trainer = L.Trainer(accelerator="cpu", devices=1, precision=cfg.hardware.precision, max_epochs=-1,
+                        max_steps=max_steps, limit_val_batches=0, num_sanity_val_steps=0, logger=False,
+                        enable_checkpointing=False, enable_progress_bar=False, enable_model_summary=False,
+                        gradient_clip_val=cfg.trainer.gradient_clip_val, callbacks=[budget])
+    wall0 = time.perf_counter()
+    trainer.fit(module, datamodule=dm)
+    module.eval().requires_grad_(False)
+    info = {"steps": int(trainer.global_step), "epochs": int(trainer.current_epoch),
+            "budget_clock_s": round(budget.spent(), 1), "wall_s": round(time.perf_counter() - wall0, 1)}
+    return module, info
+
+
+# ------------------------------------------------------------------------------------------------------ step time
+def _timed(times: dict, key: str, fn):
+    t0 = time.perf_counter()
+    out = fn()
+    times[key] = times.get(key, 0.0) + time.perf_counter() - t0
+    return out
+
+
+def profile_steps(stage: str, cfg, dm, steps: int) -> dict:
+    """Milliseconds per training step by part, on a fresh module (one warm-up step not counted)."""
+    module = hydra.utils.instantiate(cfg.model)
+    module.train()
+    net = module.net
+    opt = hydra.utils.instantiate(cfg.model.optimizer)(module.parameters())
+    loader = iter(dm.train_dataloader())
+    times: dict = {}
+    for step in range(steps + 1):
+        if step == 1:
+            times = {}
+        try:
+            batch = _timed(times, "data", lambda: next(loader))
+        except StopIteration:
+            loader = iter(dm.train_dataloader())
+            batch = _timed(times, "data", lambda: next(loader))
+        if stage == "sdf":
+            v0 = batch["vertices"][:, 0]
+            planes = _timed(times, "encoder", lambda: net.encoder(v0))
+            decoded = _timed(times, "plane auto-encoder", lambda: net.decode_planes(net.autoencoder.encode(planes)
+                                                                                   [:, :net.latent_dim]))
+            pred = _timed(times, "decoder MLP", lambda: net.sdf(decoded, batch["sdf_points"]))
+            loss = (pred - batch["sdf_values"]).abs().mean()
+        else:
+            verts = batch["vertices"]
+            v0 = verts[:, 0]
+            weights = _timed(times, "skinning predictor", lambda: net.skinning_weights(v0))
+            centers = net.part_centers(v0, weights)
+            motion = _timed(times, "motion encoder", lambda: net.encode_motion(verts, centers, weights=weights))
+            pred = _timed(times, "transformation decoder + skinning", lambda: net.deform(
+                v0, weights, centers, net.decode_transforms(motion, batch["times"], centers=centers)))
+            loss = (pred - verts).norm(dim=-1).mean()
+
+        def backward():
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+
+        _timed(times, "backward + optimizer", backward)
+    total = sum(times.values())
+    out = {k: round(1e3 * v / steps, 1) for k, v in times.items()}
+    out["total"] = round(1e3 * total / steps, 1)
+    return out
+
+
+# ------------------------------------------------------------------------------------------------------ metrics
+def body_plan(name: str) -> str:
+    return re.match(r"[A-Za-z]+", name).group(0)
+
+
+def evaluate_sdf(net, ds, count: int, resolution: int, points: int) -> dict:
+    rng = np.random.default_rng(0)
+    ious, chamfers, empty = [], [], 0
+    for i in range(count):
+        a = ds.get_arrays(i)
+        v0 = torch.as_tensor(a["mesh_vertices"][:1, a["vertex_indices"]])  # (1, V, 3)
+        shape = net.encode(v0)[0]
+        gt_v, faces = a["mesh_vertices"][0].astype(np.float64), a["faces"]
+        try:
+            v, f, _ = extract_surface(net, shape, resolution=resolution)
+        except ValueError:
+            ious.append(0.0)
+            chamfers.append(1.0)  # no surface: the cube's size as the error (as SDFModule's validation)
+            empty += 1
+            continue
+        v = v.numpy().astype(np.float64)
+        ious.append(iou_from_mesh(v, f, a["occupancy_points"][0], a["occupancy"][0]))
+        pred_pts = interpolate_surface(v, f, *sample_surface(v, f, points, rng))
+        gt_pts = interpolate_surface(gt_v, faces, *sample_surface(gt_v, faces, points, rng))
+        chamfers.append(chamfer_l1(pred_pts, gt_pts))
+    return {"iou": float(np.mean(ious)), "chamfer_l1": float(np.mean(chamfers)), "no_surface": empty}
+
+
+def evaluate_deformation(net, ds, count: int, in_place: float) -> dict:
+    errs, still, ratios_in_place, parts, per_plan = [], [], [], [], {}
+    with torch.inference_mode():
+        for i in range(count):
+            a = ds.get_arrays(i)
+            verts = torch.as_tensor(a["mesh_vertices"][:, a["vertex_indices"]])[None]  # (1, T, V, 3)
+            v0 = verts[:, 0]
+            weights = net.skinning_weights(v0)
+            motion = net.encode_motion(verts, net.part_centers(v0, weights), weights=weights)  # (1, K, D)
+            gt = a["mesh_vertices"].astype(np.float64)  # (T, M, 3)
+            pred, w = deform_mesh(net, torch.as_tensor(a["mesh_vertices"][0]), motion[0], torch.as_tensor(a["times"]))
+            err = float(correspondence_error(pred.numpy(), gt, a["faces"]).mean())
+            hold = float(correspondence_error(np.repeat(gt[:1], len(gt), 0), gt, a["faces"]).mean())
+            errs.append(err)
+            still.append(hold)
+            travel = np.linalg.norm(gt.mean(1) - gt[0].mean(0), axis=-1).max()
+            if travel <= in_place * np.linalg.norm(np.ptp(gt[0], axis=0)):
+                ratios_in_place.append(err / max(hold, 1e-12))
+            share = np.bincount(w.argmax(-1).numpy(), minlength=w.shape[-1]) / w.shape[0]
+            used = int((share >= 0.01).sum())
+            parts.append(used)
+            plan = body_plan(ds.names[i])
+            per_plan[plan] = min(per_plan.get(plan, used), used)
+    return {"correspondence": float(np.mean(errs)), "hold_still": float(np.mean(still)),
+            "in_place_ratio": float(np.mean(ratios_in_place)) if ratios_in_place else float("nan"),
+            "in_place_items": len(ratios_in_place), "parts_used": float(np.mean(parts)),
+            "parts_used_min_per_plan": per_plan}
+
+
+# ------------------------------------------------------------------------------------------------------ table
+ROWS = [
+    ("iou", "frame-0 IoU ↑", "{:.3f}"),
+    ("chamfer_l1", "frame-0 Chamfer-L1 ↓", "{:.4f}"),
+    ("correspondence", "correspondence error ↓", "{:.4f}"),
+    ("hold_still", "... holding frame 0 still", "{:.4f}"),
+    ("in_place_ratio", "in-place sequences: error / holding still ↓", "{:.2f}"),
+    ("parts_used", "skinning parts in use (mean per item)", "{:.1f}"),
+    ("sdf_steps", "SDF steps in the budget", "{:.0f}"),
+    ("deformation_steps", "deformation steps in the budget", "{:.0f}"),
+]
+
+
+def cell(values, fmt: str) -> str:
+    v = np.asarray([x for x in values if x is not None and np.isfinite(x)], dtype=np.float64)
+    if not len(v):
+        return "-"
+    return f"{fmt.format(v.mean())} ± {fmt.format(v.std(ddof=1) if len(v) > 1 else 0.0)}"
+
+
+def table(results: dict, seeds) -> str:
+    splits = list(results)
+    lines = [f"| {len(seeds)} seeds | " + " | ".join(f"split by {s}" for s in splits) + " |",
+             "| --- |" + " ---: |" * len(splits)]
+    for key, label, fmt in ROWS:
+        if not any(key in r for runs in results.values() for r in runs):
+            continue
+        lines.append(f"| {label} | " + " | ".join(cell([r.get(key) for r in results[s]], fmt) for s in splits) + " |")
+    for s in splits:
+        plans = {}
+        for r in results[s]:
+            for plan, n in r.get("parts_used_min_per_plan", {}).items():
+                plans.setdefault(plan, []).append(n)
+        if plans:
+            lines.append(f"\nfewest parts in use per body plan, split by {s} (min over items, mean over seeds): "
+                         + ", ".join(f"{p} {np.mean(v):.1f}" for p, v in sorted(plans.items())))
+    return "\n".join(lines)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--stages", nargs="+", default=["sdf", "deformation"], choices=["sdf", "deformation"])
+    ap.add_argument("--minutes", type=float, default=2.0, help="training budget per stage, minutes of --clock")
+    ap.add_argument("--clock", default="cpu", choices=["cpu", "wall"])
+    ap.add_argument("--max-steps", type=int, default=-1, help="also stop after this many steps (-1: budget only)")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--splits", nargs="+", default=["sequence", "identity"], choices=["sequence", "identity"])
+    ap.add_argument("--items", type=int, default=12, help="first N test items")
+    ap.add_argument("--resolution", type=int, default=128, help="mesh extraction grid")
+    ap.add_argument("--chamfer-points", type=int, default=10000)
+    ap.add_argument("--in-place", type=float, default=0.1, help="root travel / frame-0 diagonal of an in-place item")
+    ap.add_argument("--profile-steps", type=int, default=5, help="0: no step-time breakdown")
+    ap.add_argument("--sdf", nargs="*", default=[], help="Hydra overrides of the SDF stage")
+    ap.add_argument("--deformation", nargs="*", default=[], help="Hydra overrides of the deformation stage")
+    ap.add_argument("--json", type=Path, default=None, help="append every run's numbers to this JSON-lines file")
+    args = ap.parse_args()
+    for name in ("lightning", "lightning.pytorch", "lightning.fabric"):
+        logging.getLogger(name).setLevel(logging.ERROR)
+
+    configs = {s: quickstart_config(s, getattr(args, s)) for s in args.stages}
+    threads = int(next(iter(configs.values())).hardware.threads or torch.get_num_threads())
+    torch.set_num_threads(threads)
+    print(f"# stages {args.stages}, {args.minutes} min of {args.clock} clock each, {threads} threads, seeds "
+          f"{args.seeds}, splits {args.splits}; overrides sdf {args.sdf} deformation {args.deformation}", flush=True)
+    if args.profile_steps:
+        for stage, cfg in configs.items():
+            prof = profile_steps(stage, cfg, datamodule(cfg, cfg.dataset.split.group_by, 0), args.profile_steps)
+            print(json.dumps({"profile": stage, "ms_per_step": prof}), flush=True)
+    results = {s: [] for s in args.splits}
+    for split in args.splits:
+        for seed in args.seeds:
+            row = {"split": split, "seed": seed, "sdf_overrides": args.sdf, "deformation_overrides": args.deformation,
+                   "minutes": args.minutes, "clock": args.clock}
+            for stage, base in configs.items():
+                cfg = copy.deepcopy(base)
+                cfg.seed = seed
+                dm = datamodule(cfg, split, seed)
+                module, info = train_stage(cfg, dm, seconds=60 * args.minutes, clock=args.clock,
+                                           max_steps=args.max_steps)
+                row[f"{stage}_steps"] = info["steps"]
+                row[f"{stage}_train"] = info
+                test, count = dm.dataset("test"), min(args.items, len(dm.dataset("test")))
+                row["items"] = count
+                if stage == "sdf":
+                    row.update(evaluate_sdf(module.net, test, count, args.resolution, args.chamfer_points))
+                else:
+                    row.update(evaluate_deformation(module.net, test, count, args.in_place))
+            results[split].append(row)
+            print(json.dumps(row), flush=True)
+            if args.json is not None:
+                with open(args.json, "a") as fh:
+                    fh.write(json.dumps(row) + "\n")
+    print(table(results, args.seeds))
+
+
+if __name__ == "__main__":
+    main()
