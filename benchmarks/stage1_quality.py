@@ -11,7 +11,7 @@ items of the test split (issue 15's table):
   vertices (the whole mesh) skinned by the motion encoded from the item's sampled vertex tracks, beside the same
   error for holding frame 0 still;
 * the same ratio (skinned / still) on the sequences whose root stays in place: the centroid never travels more than
-  ``--in-place`` of the frame-0 bounding-box diagonal (idle, wave, peck, ...);
+  ``--in-place`` (0.15) of the frame-0 bounding-box diagonal (idle, wave, peck, ...);
 * skinning parts in use: parts that are the strongest weight of at least 1% of the mesh's vertices (mean per item,
   and the fewest over the items of each body plan).
 
@@ -144,15 +144,21 @@ def train_stage(cfg, dm, *, seconds: float, clock: str, max_steps: int = -1):
 
 
 # ------------------------------------------------------------------------------------------------------ step time
-def _timed(times: dict, key: str, fn):
-    t0 = time.perf_counter()
+CLOCK = {"cpu": lambda: time.process_time() / torch.get_num_threads(), "wall": time.perf_counter}
+
+
+def _timed(times: dict, key: str, fn, clock: str):
+    t0 = CLOCK[clock]()
     out = fn()
-    times[key] = times.get(key, 0.0) + time.perf_counter() - t0
+    times[key] = times.get(key, 0.0) + CLOCK[clock]() - t0
     return out
 
 
-def profile_steps(stage: str, cfg, dm, steps: int) -> dict:
-    """Milliseconds per training step by part, on a fresh module (one warm-up step not counted)."""
+def profile_steps(stage: str, cfg, dm, steps: int, clock: str = "cpu") -> dict:
+    """Milliseconds of ``clock`` per training step by part, on a fresh module (one warm-up step not counted)."""
+    def timed(times, key, fn):
+        return _timed(times, key, fn, clock)
+
     module = hydra.utils.instantiate(cfg.model)
     module.train()
     net = module.net
@@ -163,24 +169,24 @@ def profile_steps(stage: str, cfg, dm, steps: int) -> dict:
         if step == 1:
             times = {}
         try:
-            batch = _timed(times, "data", lambda: next(loader))
+            batch = timed(times, "data", lambda: next(loader))
         except StopIteration:
             loader = iter(dm.train_dataloader())
-            batch = _timed(times, "data", lambda: next(loader))
+            batch = timed(times, "data", lambda: next(loader))
         if stage == "sdf":
             v0 = batch["vertices"][:, 0]
-            planes = _timed(times, "encoder", lambda: net.encoder(v0))
-            decoded = _timed(times, "plane auto-encoder", lambda: net.decode_planes(net.autoencoder.encode(planes)
+            planes = timed(times, "encoder", lambda: net.encoder(v0))
+            decoded = timed(times, "plane auto-encoder", lambda: net.decode_planes(net.autoencoder.encode(planes)
                                                                                    [:, :net.latent_dim]))
-            pred = _timed(times, "decoder MLP", lambda: net.sdf(decoded, batch["sdf_points"]))
+            pred = timed(times, "decoder MLP", lambda: net.sdf(decoded, batch["sdf_points"]))
             loss = (pred - batch["sdf_values"]).abs().mean()
         else:
             verts = batch["vertices"]
             v0 = verts[:, 0]
-            weights = _timed(times, "skinning predictor", lambda: net.skinning_weights(v0))
+            weights = timed(times, "skinning predictor", lambda: net.skinning_weights(v0))
             centers = net.part_centers(v0, weights)
-            motion = _timed(times, "motion encoder", lambda: net.encode_motion(verts, centers, weights=weights))
-            pred = _timed(times, "transformation decoder + skinning", lambda: net.deform(
+            motion = timed(times, "motion encoder", lambda: net.encode_motion(verts, centers, weights=weights))
+            pred = timed(times, "transformation decoder + skinning", lambda: net.deform(
                 v0, weights, centers, net.decode_transforms(motion, batch["times"], centers=centers)))
             loss = (pred - verts).norm(dim=-1).mean()
 
@@ -189,7 +195,7 @@ def profile_steps(stage: str, cfg, dm, steps: int) -> dict:
             loss.backward()
             opt.step()
 
-        _timed(times, "backward + optimizer", backward)
+        timed(times, "backward + optimizer", backward)
     total = sum(times.values())
     out = {k: round(1e3 * v / steps, 1) for k, v in times.items()}
     out["total"] = round(1e3 * total / steps, 1)
@@ -221,11 +227,13 @@ def evaluate_sdf(net, ds, count: int, resolution: int, points: int) -> dict:
         pred_pts = interpolate_surface(v, f, *sample_surface(v, f, points, rng))
         gt_pts = interpolate_surface(gt_v, faces, *sample_surface(gt_v, faces, points, rng))
         chamfers.append(chamfer_l1(pred_pts, gt_pts))
-    return {"iou": float(np.mean(ious)), "chamfer_l1": float(np.mean(chamfers)), "no_surface": empty}
+    return {"iou": float(np.mean(ious)), "chamfer_l1": float(np.mean(chamfers)), "no_surface": empty,
+            "sdf_items": [{"name": ds.names[i], "iou": a, "chamfer_l1": c}
+                          for i, (a, c) in enumerate(zip(ious, chamfers))]}
 
 
 def evaluate_deformation(net, ds, count: int, in_place: float) -> dict:
-    errs, still, ratios_in_place, parts, per_plan = [], [], [], [], {}
+    errs, still, ratios_in_place, parts, per_plan, items = [], [], [], [], {}, []
     with torch.inference_mode():
         for i in range(count):
             a = ds.get_arrays(i)
@@ -239,8 +247,9 @@ def evaluate_deformation(net, ds, count: int, in_place: float) -> dict:
             hold = float(correspondence_error(np.repeat(gt[:1], len(gt), 0), gt, a["faces"]).mean())
             errs.append(err)
             still.append(hold)
-            travel = np.linalg.norm(gt.mean(1) - gt[0].mean(0), axis=-1).max()
-            if travel <= in_place * np.linalg.norm(np.ptp(gt[0], axis=0)):
+            travel = np.linalg.norm(gt.mean(1) - gt[0].mean(0), axis=-1).max() / np.linalg.norm(np.ptp(gt[0], axis=0))
+            items.append({"name": ds.names[i], "correspondence": err, "hold_still": hold, "travel": float(travel)})
+            if travel <= in_place:
                 ratios_in_place.append(err / max(hold, 1e-12))
             share = np.bincount(w.argmax(-1).numpy(), minlength=w.shape[-1]) / w.shape[0]
             used = int((share >= 0.01).sum())
@@ -250,7 +259,7 @@ def evaluate_deformation(net, ds, count: int, in_place: float) -> dict:
     return {"correspondence": float(np.mean(errs)), "hold_still": float(np.mean(still)),
             "in_place_ratio": float(np.mean(ratios_in_place)) if ratios_in_place else float("nan"),
             "in_place_items": len(ratios_in_place), "parts_used": float(np.mean(parts)),
-            "parts_used_min_per_plan": per_plan}
+            "parts_used_min_per_plan": per_plan, "deformation_items": items}
 
 
 # ------------------------------------------------------------------------------------------------------ table
@@ -298,12 +307,16 @@ def main() -> None:
     ap.add_argument("--minutes", type=float, default=2.0, help="training budget per stage, minutes of --clock")
     ap.add_argument("--clock", default="cpu", choices=["cpu", "wall"])
     ap.add_argument("--max-steps", type=int, default=-1, help="also stop after this many steps (-1: budget only)")
+    ap.add_argument("--threads", type=int, default=0,
+                    help="torch threads (0: the config's hardware.threads); 1 on a busy machine, where a thread "
+                         "that waits for a descheduled peer still spends CPU time")
+    ap.add_argument("--minutes-deformation", type=float, default=None, help="the deformation's budget (default --minutes)")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--splits", nargs="+", default=["sequence", "identity"], choices=["sequence", "identity"])
     ap.add_argument("--items", type=int, default=12, help="first N test items")
     ap.add_argument("--resolution", type=int, default=128, help="mesh extraction grid")
     ap.add_argument("--chamfer-points", type=int, default=10000)
-    ap.add_argument("--in-place", type=float, default=0.1, help="root travel / frame-0 diagonal of an in-place item")
+    ap.add_argument("--in-place", type=float, default=0.15, help="root travel / frame-0 diagonal of an in-place item")
     ap.add_argument("--profile-steps", type=int, default=5, help="0: no step-time breakdown")
     ap.add_argument("--sdf", nargs="*", default=[], help="Hydra overrides of the SDF stage")
     ap.add_argument("--deformation", nargs="*", default=[], help="Hydra overrides of the deformation stage")
@@ -313,14 +326,15 @@ def main() -> None:
         logging.getLogger(name).setLevel(logging.ERROR)
 
     configs = {s: quickstart_config(s, getattr(args, s)) for s in args.stages}
-    threads = int(next(iter(configs.values())).hardware.threads or torch.get_num_threads())
+    threads = args.threads or int(next(iter(configs.values())).hardware.threads or torch.get_num_threads())
     torch.set_num_threads(threads)
     print(f"# stages {args.stages}, {args.minutes} min of {args.clock} clock each, {threads} threads, seeds "
           f"{args.seeds}, splits {args.splits}; overrides sdf {args.sdf} deformation {args.deformation}", flush=True)
     if args.profile_steps:
         for stage, cfg in configs.items():
-            prof = profile_steps(stage, cfg, datamodule(cfg, cfg.dataset.split.group_by, 0), args.profile_steps)
-            print(json.dumps({"profile": stage, "ms_per_step": prof}), flush=True)
+            prof = profile_steps(stage, cfg, datamodule(cfg, cfg.dataset.split.group_by, 0), args.profile_steps,
+                                 args.clock)
+            print(json.dumps({"profile": stage, f"{args.clock}_ms_per_step": prof}), flush=True)
     results = {s: [] for s in args.splits}
     for split in args.splits:
         for seed in args.seeds:
@@ -330,7 +344,8 @@ def main() -> None:
                 cfg = copy.deepcopy(base)
                 cfg.seed = seed
                 dm = datamodule(cfg, split, seed)
-                module, info = train_stage(cfg, dm, seconds=60 * args.minutes, clock=args.clock,
+                minutes = args.minutes_deformation if stage == "deformation" and args.minutes_deformation else args.minutes
+                module, info = train_stage(cfg, dm, seconds=60 * minutes, clock=args.clock,
                                            max_steps=args.max_steps)
                 row[f"{stage}_steps"] = info["steps"]
                 row[f"{stage}_train"] = info
@@ -341,7 +356,7 @@ def main() -> None:
                 else:
                     row.update(evaluate_deformation(module.net, test, count, args.in_place))
             results[split].append(row)
-            print(json.dumps(row), flush=True)
+            print(json.dumps({k: v for k, v in row.items() if not k.endswith("_items")}), flush=True)
             if args.json is not None:
                 with open(args.json, "a") as fh:
                     fh.write(json.dumps(row) + "\n")

@@ -218,3 +218,81 @@ def test_hydra_instantiate_with_list_configs():
     net = instantiate(cfg)
     v, times = seq(b=1)
     assert net(v, times)["vertices"].shape == v.shape
+
+
+# ------------------------------------------------------------------------------------------ issue 15 options
+def _naive_kmeans(points, k, iters):
+    """Loop reference of `kmeans_centers` for one point set (N, 3)."""
+    x = points.double()
+    d = ((x - x.mean(0)) ** 2).sum(-1)
+    centers = []
+    for _ in range(k):
+        i = int(d.argmax())
+        centers.append(x[i].clone())
+        dist = ((x - x[i]) ** 2).sum(-1)
+        d = dist if len(centers) == 1 else torch.minimum(d, dist)
+    c = torch.stack(centers)
+    for _ in range(iters):
+        owner = torch.tensor([int(((c - p) ** 2).sum(-1).argmin()) for p in x])
+        c = torch.stack([x[owner == j].mean(0) if (owner == j).any() else c[j] for j in range(k)])
+    return c.float()
+
+
+@pytest.mark.parametrize("b,n,k,iters", [(1, 30, 3, 0), (2, 50, 5, 4), (3, 64, 8, 10)])
+def test_kmeans_centers_match_naive(b, n, k, iters):
+    from fourd.nn.deformation import kmeans_centers
+
+    g = torch.Generator().manual_seed(n)
+    pts = torch.rand(b, n, 3, generator=g) - 0.5
+    got = kmeans_centers(pts, k, iters=iters)
+    want = torch.stack([_naive_kmeans(p, k, iters) for p in pts])
+    assert got.shape == (b, k, 3)
+    assert torch.allclose(got, want, atol=1e-5)
+    with pytest.raises(ValueError, match="at least k"):
+        kmeans_centers(pts[:, :2], 3)
+
+
+def test_skinning_temperature_and_kmeans_prior():
+    torch.manual_seed(0)
+    v, _ = seq(b=2, n=200)
+    base = DeformationNet(**TINY_DEF)
+    sharp = DeformationNet(skinning_temperature=0.25, **TINY_DEF)
+    sharp.load_state_dict(base.state_dict())
+    w, ws = base.skinning_weights(v[:, 0]), sharp.skinning_weights(v[:, 0])
+    logits = torch.log(w)  # softmax(l / T) = softmax(log softmax(l) / T)
+    assert torch.allclose(ws, (logits / 0.25).softmax(-1), atol=1e-5)
+    # the prior alone (classifier zeroed) makes every part the owner of its nearest k-means cluster
+    prior = DeformationNet(skinning_prior="kmeans", **TINY_DEF)
+    torch.nn.init.zeros_(prior.classifier[-1].weight)
+    torch.nn.init.zeros_(prior.classifier[-1].bias)
+    wp = prior.skinning_weights(v[:, 0])
+    from fourd.nn.deformation import kmeans_centers
+
+    nearest = torch.cdist(v[:, 0], kmeans_centers(v[:, 0], 4)).argmin(-1)
+    assert torch.equal(wp.argmax(-1), nearest)
+    assert all(len(torch.unique(o)) == 4 for o in wp.argmax(-1))  # all 4 parts in use; an untrained net uses fewer
+    for bad, match in [(dict(skinning_temperature=0.0), "temperature"), (dict(skinning_prior="fps"), "prior")]:
+        with pytest.raises(ValueError, match=match):
+            DeformationNet(**dict(TINY_DEF, **bad))
+
+
+def test_sdf_decoder_keeps_query_columns_fp32_under_autocast():
+    from fourd.nn.shape import SDFDecoder
+
+    torch.manual_seed(0)
+    exact = SDFDecoder(5, hidden_dim=32, num_layers=4, activation="relu", exact_inputs=3)
+    plain = SDFDecoder(5, hidden_dim=32, num_layers=4, activation="relu")
+    plain.load_state_dict(exact.state_dict())
+    x = torch.full((1, 2, 5), 0.1)
+    x[0, :, 0] = 0.4
+    x[0, 1, 0] += 2e-4  # below bf16's resolution at 0.4 (2^-9)
+    assert torch.allclose(exact(x), plain(x))  # no autocast: the same network
+    layer = exact.layers[0]
+    want = layer(x)[0, 1] - layer(x)[0, 0]  # fp32: what the 2e-4 step in the query changes in the first layer
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        e, p = SDFDecoder._linear_exact(layer, x, 0, 3), layer(x)
+        out = exact(x).float()
+    assert torch.equal(p[0, 0], p[0, 1])  # bf16 rounds the two queries to one
+    assert torch.allclose(e[0, 1] - e[0, 0], want, rtol=1e-3, atol=1e-7)  # fp32 query columns keep the step
+    ref = exact(x)
+    assert (out - ref).abs().max() < 0.02 * ref.abs().max() + 1e-3

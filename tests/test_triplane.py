@@ -177,3 +177,13 @@ def test_shape_errors_name_argument():
         sample_planes(planes, torch.rand(3, 5, 3))
     with pytest.raises(ValueError, match="planes"):
         sample_planes({"ab": planes["xy"]}, p)
+
+
+def test_sample_planes_reads_bf16_planes_at_fp32_positions():
+    g = torch.Generator().manual_seed(3)
+    planes = {k: torch.randn(1, 4, 16, 16, generator=g).bfloat16() for k in PLANES}
+    query = torch.rand(1, 50, 3, generator=g) - 0.5
+    got = sample_planes(planes, query)
+    want = sample_planes({k: p.float() for k, p in planes.items()}, query)
+    assert got.dtype == torch.float32
+    assert torch.equal(got, want)

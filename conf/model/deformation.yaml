@@ -21,6 +21,9 @@ model:
     decoder_layers: 9
     decoder_hidden: 512
     skinning: lbs
+    skinning_temperature: 1.0  # the skinning softmax reads logits / temperature (1: the paper)
+    skinning_prior: none       # none (the paper) | kmeans: logits + a pull towards k-means clusters of the rest vertices
+    kmeans_iters: 10           # Lloyd iterations of the kmeans prior
     motion_pooling: centers    # the paper: frame-t planes sampled at the rest centres; "parts": see fourd/nn/deformation.py
     motion_planes: true        # parts pooling only: false = no per-frame tri-plane encoder, part statistics alone
     time_frequencies: 0        # sin/cos pairs of t for the transformation decoder (0: t alone, the paper)
@@ -35,6 +38,7 @@ model:
     step_size: 125
     gamma: 0.5
   norm_order: 2
+  usage_weight: 0.0            # weight of log K - H(mean part usage), pulls weight onto unused parts (0: the paper's Eq. 4)
   image_every_n_epochs: 25
   image_frames: 6
 dataset:

@@ -33,7 +33,57 @@ from fourd.ops.lbs import skin
 from fourd.ops.parts import part_motion_statistics, weighted_part_mean
 from fourd.ops.triplane import sample_planes
 
-__all__ = ["DeformationNet", "part_centers", "correspondence_loss"]
+__all__ = ["DeformationNet", "part_centers", "correspondence_loss", "kmeans_centers"]
+
+
+def kmeans_centers(points: Tensor, k: int, *, iters: int = 10) -> Tensor:
+    """Deterministic k-means of each point set: farthest-point initialisation, then ``iters`` Lloyd steps.
+
+    The first centre is the point farthest from the set's mean, each next one the point farthest from the centres
+    so far; a cluster that loses all its points keeps its centre.
+
+    Args:
+        points: (B, N, 3) float, N >= k.
+        k: number of centres.
+        iters: Lloyd iterations (0: the farthest-point centres).
+    Returns:
+        (B, k, 3) float centres (no gradient).
+    """
+    if points.ndim != 3 or points.shape[-1] != 3:
+        raise ValueError(f"points must have shape (B, N, 3), got {tuple(points.shape)}")
+    if points.shape[1] < k:
+        raise ValueError(f"points must hold at least k = {k} points per set, got N = {points.shape[1]}")
+    with torch.no_grad():
+        x = points.detach()
+        b = x.shape[0]
+        batch = torch.arange(b, device=x.device)
+        d = (x - x.mean(1, keepdim=True)).pow(2).sum(-1)  # (B, N)
+        chosen = []
+        for _ in range(k):
+            i = d.argmax(1)  # (B,)
+            chosen.append(x[batch, i])  # (B, 3)
+            # the first distance is to the mean; from then on, to the nearest chosen centre
+            d = (x - chosen[-1][:, None]).pow(2).sum(-1) if len(chosen) == 1 else torch.minimum(
+                d, (x - chosen[-1][:, None]).pow(2).sum(-1))
+        centers = torch.stack(chosen, 1)  # (B, k, 3)
+        for _ in range(iters):
+            onehot = torch.nn.functional.one_hot(torch.cdist(x, centers).argmin(-1), k).to(x.dtype)  # (B, N, k)
+            count = onehot.sum(1)  # (B, k)
+            mean = onehot.transpose(1, 2) @ x / count.clamp_min(1)[..., None]
+            centers = torch.where(count[..., None] > 0, mean, centers)
+    return centers
+
+
+def kmeans_logits(v0: Tensor, k: int, *, iters: int = 10) -> Tensor:
+    """Skinning prior of each vertex towards the k-means centres of its own shape: v0 (B, N, 3) -> (B, N, k).
+
+    ``-|v - c_j|^2 / (2 s^2)``, with s^2 the shape's mean squared distance of a vertex to its nearest centre, so the
+    prior is the same for a shape at any scale: each vertex leans to its nearest cluster, softly at the borders.
+    """
+    centers = kmeans_centers(v0, k, iters=iters)
+    d2 = torch.cdist(v0.detach(), centers).pow(2)  # (B, N, k)
+    scale = d2.min(-1).values.mean(-1).clamp_min(1e-12)  # (B,)
+    return -d2 / (2 * scale[:, None, None])
 
 
 def part_centers(vertices: Tensor, weights: Tensor, *, eps: float = 1e-8) -> Tensor:
@@ -93,6 +143,12 @@ class DeformationNet(nn.Module):
         decoder_activation: its activation.
         init_scale: std of the decoder's output layer weights (near-identity start).
         skinning: "lbs" (the paper) or "dqs".
+        skinning_temperature: the skinning softmax reads logits / temperature (1: the paper's plain softmax; below 1
+            sharper parts).
+        skinning_prior: "none" (the paper) or "kmeans": the classifier's logits are added to `kmeans_logits` of the
+            rest vertices, so every one of the K parts starts as a spatial cluster of the shape and the network
+            learns where the parts' borders move.
+        kmeans_iters: Lloyd iterations of that prior.
         bounds, padding: coordinate normalisation of the planes.
     """
 
@@ -120,12 +176,24 @@ class DeformationNet(nn.Module):
         decoder_activation: str = "relu",
         init_scale: float = 1e-3,
         skinning: str = "lbs",
+        skinning_temperature: float = 1.0,
+        skinning_prior: str = "none",
+        kmeans_iters: int = 10,
         bounds: tuple[float, float] | list[float] = (-0.5, 0.5),
         padding: float = 0.1,
     ):
         super().__init__()
         if skinning not in ("lbs", "dqs"):
             raise ValueError(f"skinning must be 'lbs' or 'dqs', got {skinning!r}")
+        if not skinning_temperature > 0:
+            raise ValueError(f"skinning_temperature must be > 0, got {skinning_temperature}")
+        if skinning_prior not in ("none", "kmeans"):
+            raise ValueError(f"skinning_prior must be 'none' or 'kmeans', got {skinning_prior!r}")
+        if kmeans_iters < 0:
+            raise ValueError(f"kmeans_iters must be >= 0, got {kmeans_iters}")
+        self.skinning_temperature = float(skinning_temperature)
+        self.skinning_prior = skinning_prior
+        self.kmeans_iters = int(kmeans_iters)
         if motion_pooling not in ("centers", "parts"):
             raise ValueError(f"motion_pooling must be 'centers' or 'parts', got {motion_pooling!r}")
         if time_frequencies < 0:
@@ -182,13 +250,16 @@ class DeformationNet(nn.Module):
 
     # ----------------------------------------------------------------------------------- skinning
     def skinning_weights(self, v0: Tensor) -> Tensor:
-        """v0: (B, N, 3) float rest vertices -> weights (B, N, K), softmax over K."""
+        """v0: (B, N, 3) float rest vertices -> weights (B, N, K), softmax over K (of logits / temperature, plus the
+        k-means prior with ``skinning_prior: kmeans``)."""
         if v0.ndim != 3 or v0.shape[-1] != 3:
             raise ValueError(f"v0 must have shape (B, N, 3), got {tuple(v0.shape)}")
         planes = self.skin_encoder(v0)
         feats = sample_planes(planes, v0, bounds=self.bounds, padding=self.padding)  # (B, N, C)
         logits = self.classifier(torch.cat([v0, feats], dim=-1))  # (B, N, K)
-        return logits.softmax(dim=-1)
+        if self.skinning_prior == "kmeans":
+            logits = logits + kmeans_logits(v0, self.num_parts, iters=self.kmeans_iters)
+        return (logits / self.skinning_temperature).softmax(dim=-1)
 
     def part_centers(self, v0: Tensor, weights: Tensor) -> Tensor:
         """v0 (B, N, 3), weights (B, N, K) -> centres (B, K, 3) (Eq. 2)."""

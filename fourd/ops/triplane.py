@@ -137,7 +137,9 @@ def sample_planes(
 ) -> Tensor:
     """Bilinearly sample every plane at the query points and combine the planes' features.
 
-    Border padding: queries outside the padded cube read the nearest edge cell.
+    Border padding: queries outside the padded cube read the nearest edge cell. The sampling runs in the wider of
+    the plane's and the query's dtypes: bf16 planes (under autocast) are read at fp32 query positions, where a bf16
+    grid would round a position near the border by up to 1/128 of the plane's side.
 
     Args:
         planes: {plane: (B, C, R, R) float}, any non-empty subset of "xy", "xz", "yz".
@@ -158,8 +160,9 @@ def sample_planes(
     for key, plane in planes.items():
         a, b = _AXES[key]
         grid = (2.0 * torch.stack([u[..., a], u[..., b]], dim=-1) - 1.0)[:, :, None, :]  # (B, P, 1, 2)
-        grid = grid.to(plane.dtype)
-        feats.append(F.grid_sample(plane, grid, mode="bilinear", padding_mode="border", align_corners=False))
+        dtype = torch.promote_types(plane.dtype, grid.dtype)  # bf16 planes (autocast) keep fp32 query positions
+        feats.append(F.grid_sample(plane.to(dtype), grid.to(dtype), mode="bilinear", padding_mode="border",
+                                   align_corners=False))
     out = torch.cat(feats, dim=1) if combine == "concat" else sum(feats[1:], feats[0])  # (B, C', P, 1)
     return out.squeeze(-1).transpose(1, 2)  # (B, P, C')
 

@@ -26,11 +26,24 @@ def deform_mesh(net: DeformationNet, mesh_v0: torch.Tensor, motion: torch.Tensor
     return net.deform(v0, weights, centers, transforms)[0], weights[0]
 
 
+def part_usage_kl(weights: torch.Tensor) -> torch.Tensor:
+    """``log K - H(u)`` averaged over the batch, u (B, K) the mean skinning weight of each part over a shape's
+    vertices: 0 when every part carries the same share, log K when one part carries everything.
+    weights: (B, N, K) float -> scalar."""
+    if weights.ndim != 3:
+        raise ValueError(f"weights must have shape (B, N, K), got {tuple(weights.shape)}")
+    u = weights.mean(1).clamp_min(1e-12)  # (B, K)
+    return (u * (u * weights.shape[-1]).log()).sum(-1).mean()
+
+
 class DeformationModule(BaseModule):
     """Args:
         net: the `DeformationNet`.
         optimizer, scheduler: partials (see `BaseModule`).
         norm_order: order l of the norm in the correspondence loss (Eq. 4): 2 (Euclidean) or 1.
+        usage_weight: weight of the part-usage term ``log K - H(u)``, u the shape's mean skinning weight per part
+            (the KL divergence of u from uniform use): it pulls weight towards parts no vertex uses (0: off, the
+            paper's plain Eq. 4).
         image_every_n_epochs: draw reconstructed sequences and skinning weights every so many epochs (0: never).
         image_frames: frames in the TensorBoard strip.
         input_key: batch key the motion encoder reads: "vertices", or "input_points" (completion: the motion comes
@@ -41,11 +54,14 @@ class DeformationModule(BaseModule):
     monitor = "val/correspondence"
 
     def __init__(self, net: DeformationNet, *, optimizer: Callable, scheduler: Optional[Callable] = None,
-                 norm_order: float = 2, image_every_n_epochs: int = 5, image_frames: int = 6,
-                 input_key: str = "vertices"):
+                 norm_order: float = 2, usage_weight: float = 0.0, image_every_n_epochs: int = 5,
+                 image_frames: int = 6, input_key: str = "vertices"):
         super().__init__(optimizer=optimizer, scheduler=scheduler)
         self.net = net
         self.norm_order = norm_order
+        if usage_weight < 0:
+            raise ValueError(f"model.usage_weight must be >= 0, got {usage_weight}")
+        self.usage_weight = float(usage_weight)
         self.image_every_n_epochs = image_every_n_epochs
         self.image_frames = image_frames
         if input_key not in ("vertices", "input_points"):
@@ -69,7 +85,12 @@ class DeformationModule(BaseModule):
         loss = correspondence_loss(out["vertices"], batch["vertices"], order=self.norm_order)
         with torch.no_grad():  # mean L2 distance of the predicted vertex tracks, whatever the loss's norm
             err = (out["vertices"] - batch["vertices"]).norm(dim=-1).mean()
-        return {"loss": loss, "correspondence": err}, out
+        parts = {"correspondence": err}
+        if self.usage_weight > 0:
+            parts["usage_kl"] = part_usage_kl(out["weights"])
+            loss = loss + self.usage_weight * parts["usage_kl"]
+        parts["loss"] = loss
+        return parts, out
 
     def training_step(self, batch, batch_idx):
         parts, _ = self.losses(batch)
