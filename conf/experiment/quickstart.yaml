@@ -1,6 +1,8 @@
 # @package _global_
-# CPU-sized networks for the quickstart on the embedded synthetic dataset (minutes, not days).
-# The paper's sizes are the defaults of conf/model/*.yaml.
+# CPU-sized stage-1 networks for the quickstart on the embedded synthetic dataset (minutes, not days): the tri-plane
+# encoder sizes both stage-1 networks share. The paper's sizes are the defaults of conf/model/*.yaml.
+# The quickstart's stages add their own settings on top: experiment=quickstart_sdf, quickstart_deformation,
+# quickstart_diffusion, quickstart_conditional.
 defaults:
   - override /dataset: synthetic
   - override /hardware: cpu

@@ -15,6 +15,7 @@ import sys
 import time
 from pathlib import Path
 
+import lightning as L
 import torch
 from omegaconf import OmegaConf
 
@@ -32,9 +33,40 @@ def stage_overrides(cfg, stage: str) -> list:
     if stage not in STAGES:
         raise ValueError(f"quickstart stage must be one of {STAGES}, got {stage!r}")
     common = [f"dataset={cfg.dataset}", f"output_dir={cfg.output_dir}", *cfg.common]
-    if stage == "diffusion_conditional":
-        return common + list(cfg.diffusion) + list(cfg.conditional.overrides)
-    return common + list(cfg[stage])
+    return common + list(cfg.conditional.overrides if stage == "diffusion_conditional" else cfg[stage])
+
+
+class StageProgress(L.Callback):
+    """Logs a line every ``max_epochs // lines`` epochs (and at the last) while a stage trains: epoch, step, the
+    training loss, the stage's validation metric when one is known, the time elapsed and the time left estimated
+    from the epochs so far."""
+
+    def __init__(self, stage: str, *, lines: int = 20, write=None):
+        self.stage, self.lines = stage, max(1, int(lines))
+        self.write = write or log.info
+        self.start = None
+
+    def on_train_start(self, trainer, module) -> None:
+        self.start = time.perf_counter()
+
+    def on_train_epoch_end(self, trainer, module) -> None:
+        done, total = trainer.current_epoch + 1, trainer.max_epochs
+        if done % max(1, total // self.lines) and done != total:
+            return
+        metrics = trainer.callback_metrics
+        elapsed = time.perf_counter() - self.start
+        left = elapsed / done * (total - done)
+        parts = [f"[{self.stage}] epoch {done}/{total}", f"step {trainer.global_step}"]
+        for key in ("train/loss_epoch", module.monitor):
+            if key in metrics:
+                parts.append(f"{key.replace('_epoch', '')} {float(metrics[key]):.4g}")
+        parts += [f"{_clock(elapsed)} elapsed", f"~{_clock(left)} left"]
+        self.write("  ".join(parts))
+
+
+def _clock(seconds: float) -> str:
+    m, s = divmod(int(round(seconds)), 60)
+    return f"{m}:{s:02d}"
 
 
 def _train(stage_overrides, run_dir: Path) -> dict:
@@ -45,7 +77,8 @@ def _train(stage_overrides, run_dir: Path) -> dict:
     with initialize_config_dir(str(CONF_DIR), version_base="1.3"):
         cfg = compose("train", list(stage_overrides))
     t0 = time.perf_counter()
-    result = train(cfg, run_dir)
+    log.info("%s: training %s epochs (%s)", run_dir.name, cfg.trainer.max_epochs, cfg.model._target_.rsplit(".", 1)[-1])
+    result = train(cfg, run_dir, callbacks=[StageProgress(run_dir.name)])
     result["use"] = result["best"] or result["last"]  # no validation pass yet: no best checkpoint
     result["seconds"] = round(time.perf_counter() - t0, 1)
     log.info("%s: %s", run_dir.name, {k: result[k] for k in ("last", "best", "seconds")})

@@ -57,7 +57,7 @@ def build_datamodule(cfg: DictConfig, module: L.LightningModule) -> L.LightningD
     return FourDDataModule(cfg.dataset, seed=cfg.seed, **kwargs)
 
 
-def build_trainer(cfg: DictConfig, run_dir: Path, monitor: str) -> L.Trainer:
+def build_trainer(cfg: DictConfig, run_dir: Path, monitor: str, callbacks=()) -> L.Trainer:
     from lightning.pytorch.callbacks import ModelCheckpoint
     from lightning.pytorch.loggers import TensorBoardLogger
 
@@ -79,13 +79,14 @@ def build_trainer(cfg: DictConfig, run_dir: Path, monitor: str) -> L.Trainer:
         fast_dev_run=tr.fast_dev_run, limit_train_batches=tr.limit_train_batches,
         limit_val_batches=tr.limit_val_batches, deterministic=tr.deterministic, default_root_dir=str(run_dir),
         logger=TensorBoardLogger(save_dir=str(run_dir), name="tensorboard", version=""),
-        callbacks=[best, last],
+        callbacks=[best, last, *callbacks],
         enable_progress_bar=tr.progress_bar,
     )
 
 
-def train(cfg: DictConfig, run_dir: Optional[Path] = None) -> dict:
+def train(cfg: DictConfig, run_dir: Optional[Path] = None, *, callbacks=()) -> dict:
     """Train ``cfg.model`` on ``cfg.dataset``; returns ``{"run_dir", "last", "best", "metrics"}``.
+    ``callbacks``: more Lightning callbacks for the Trainer (the quickstart's progress lines).
 
     A NaN or infinite loss raises `NonFiniteLossError` (with the path of the last good checkpoint in the log).
     """
@@ -110,7 +111,7 @@ def train(cfg: DictConfig, run_dir: Optional[Path] = None) -> dict:
         ensure_latents(module.latents_file, module.stage1["sdf"], module.stage1["deformation"],
                        FourDDataModule(cfg.dataset, seed=cfg.seed, progress=False))
     datamodule = build_datamodule(cfg, module)
-    trainer = build_trainer(cfg, run_dir, module.monitor)
+    trainer = build_trainer(cfg, run_dir, module.monitor, callbacks)
     last = run_dir / "checkpoints" / "last.ckpt"
     try:
         trainer.fit(module, datamodule=datamodule, ckpt_path=ckpt, weights_only=True)

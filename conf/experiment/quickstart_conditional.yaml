@@ -1,0 +1,13 @@
+# @package _global_
+# The quickstart's stage 2 again, conditioned on frame-0 point clouds: the unconditional stage's settings, then these.
+defaults:
+  - quickstart_diffusion
+  - _self_
+  - override /task: pointcloud_conditional
+model:
+  prior:
+    layout: single             # the paper's one latent token: half the cost of the tokenised layout
+trainer:
+  max_epochs: 150              # the point-cloud encoder makes steps ~10x dearer: ~5 minutes
+  val_every_n_epochs: 25
+run_name: diffusion_conditional

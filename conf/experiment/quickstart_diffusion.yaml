@@ -1,0 +1,24 @@
+# @package _global_
+# The quickstart's stage 2: unconditional latent diffusion at CPU sizes. The quickstart adds model.stage1.* (its
+# stage-1 checkpoints) and the latent sizes read from them.
+defaults:
+  - _self_
+  - override /model: diffusion
+  - override /dataset: synthetic
+  - override /hardware: cpu
+model:
+  prior:
+    layout: tokenised          # one token per part: better MMD / COV than one latent token (README)
+    width: 128
+    depth: 4
+    heads: 4
+  optimizer:
+    lr: 5.0e-4
+  sample_every_n_epochs: 1     # previews at every validation pass
+  sampler:
+    steps: 50
+dataset:
+  batch_size: 16
+trainer:
+  max_epochs: 1000             # 10,000 steps, ~4 minutes
+  val_every_n_epochs: 50

@@ -1,0 +1,19 @@
+# @package _global_
+# The quickstart's stage 1a: the SDF representation at CPU sizes (python train.py experiment=quickstart_sdf).
+defaults:
+  - quickstart                 # the CPU-sized tri-plane encoder and MLP (conf/experiment/quickstart.yaml)
+  - _self_
+  - override /model: sdf
+model:
+  net:
+    latent_dim: 256            # the paper's width
+    plane_combine: concat      # 1.15x the step cost of sum; see the README for what was measured
+    ae_channels: [64, 128, 128]
+  optimizer:
+    lr: 5.0e-4
+  scheduler:
+    step_size: 80
+  mesh_every_n_epochs: 40
+  mesh_resolution: 64
+trainer:
+  max_epochs: 120              # 2,400 steps: a 200-epoch run's best validation epoch was 103
