@@ -155,50 +155,54 @@ def _timed(times: dict, key: str, fn, clock: str):
 
 
 def profile_steps(stage: str, cfg, dm, steps: int, clock: str = "cpu") -> dict:
-    """Milliseconds of ``clock`` per training step by part, on a fresh module (one warm-up step not counted)."""
-    def timed(times, key, fn):
-        return _timed(times, key, fn, clock)
-
+    """Milliseconds of ``clock`` per training step by part, on a fresh module (one warm-up step not counted); with
+    ``hardware.precision=bf16-mixed`` the forward runs under bf16 autocast, as Lightning runs it."""
     module = hydra.utils.instantiate(cfg.model)
     module.train()
     net = module.net
     opt = hydra.utils.instantiate(cfg.model.optimizer)(module.parameters())
-    loader = iter(dm.train_dataloader())
+    bf16 = str(cfg.hardware.precision).startswith("bf16")
     times: dict = {}
-    for step in range(steps + 1):
-        if step == 1:
-            times = {}
-        try:
-            batch = timed(times, "data", lambda: next(loader))
-        except StopIteration:
-            loader = iter(dm.train_dataloader())
-            batch = timed(times, "data", lambda: next(loader))
+
+    def timed(key, fn):
+        return _timed(times, key, fn, clock)
+
+    def forward(batch):
         if stage == "sdf":
             v0 = batch["vertices"][:, 0]
-            planes = timed(times, "encoder", lambda: net.encoder(v0))
-            decoded = timed(times, "plane auto-encoder", lambda: net.decode_planes(net.autoencoder.encode(planes)
-                                                                                   [:, :net.latent_dim]))
-            pred = timed(times, "decoder MLP", lambda: net.sdf(decoded, batch["sdf_points"]))
-            loss = (pred - batch["sdf_values"]).abs().mean()
-        else:
-            verts = batch["vertices"]
-            v0 = verts[:, 0]
-            weights = timed(times, "skinning predictor", lambda: net.skinning_weights(v0))
-            centers = net.part_centers(v0, weights)
-            motion = timed(times, "motion encoder", lambda: net.encode_motion(verts, centers, weights=weights))
-            pred = timed(times, "transformation decoder + skinning", lambda: net.deform(
-                v0, weights, centers, net.decode_transforms(motion, batch["times"], centers=centers)))
-            loss = (pred - verts).norm(dim=-1).mean()
+            planes = timed("encoder", lambda: net.encoder(v0))
+            decoded = timed("plane auto-encoder",
+                            lambda: net.decode_planes(net.autoencoder.encode(planes)[:, :net.latent_dim]))
+            pred = timed("decoder MLP", lambda: net.sdf(decoded, batch["sdf_points"]))
+            return (pred - batch["sdf_values"]).abs().mean()
+        verts = batch["vertices"]
+        v0 = verts[:, 0]
+        weights = timed("skinning predictor", lambda: net.skinning_weights(v0))
+        centers = net.part_centers(v0, weights)
+        motion = timed("motion encoder", lambda: net.encode_motion(verts, centers, weights=weights))
+        pred = timed("transformation decoder + skinning", lambda: net.deform(
+            v0, weights, centers, net.decode_transforms(motion, batch["times"], centers=centers)))
+        return (pred - verts).norm(dim=-1).mean()
 
-        def backward():
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
+    def backward(loss):
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
 
-        timed(times, "backward + optimizer", backward)
-    total = sum(times.values())
+    loader = iter(dm.train_dataloader())
+    for step in range(steps + 1):
+        if step == 1:
+            times.clear()
+        try:
+            batch = timed("data", lambda: next(loader))
+        except StopIteration:
+            loader = iter(dm.train_dataloader())
+            batch = timed("data", lambda: next(loader))
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            loss = forward(batch)
+        timed("backward + optimizer", lambda: backward(loss))
     out = {k: round(1e3 * v / steps, 1) for k, v in times.items()}
-    out["total"] = round(1e3 * total / steps, 1)
+    out["total"] = round(1e3 * sum(times.values()) / steps, 1)
     return out
 
 
