@@ -305,6 +305,24 @@ def table(results: dict, seeds) -> str:
     return "\n".join(lines)
 
 
+def compare_steps(args) -> None:
+    """Step times of several variants of one stage, measured in turn (round-robin) so they share the machine's load."""
+    stage = args.stages[0]
+    variants = [v.split() for v in args.compare_steps]
+    configs = [quickstart_config(stage, [*getattr(args, stage), *v]) for v in variants]
+    modules = [datamodule(c, c.dataset.split.group_by, 0) for c in configs]
+    runs = [[] for _ in variants]
+    for _ in range(args.rounds):
+        for i, (cfg, dm) in enumerate(zip(configs, modules)):
+            runs[i].append(profile_steps(stage, cfg, dm, max(args.profile_steps, 1), args.clock))
+    base = None
+    for v, r in zip(args.compare_steps, runs):
+        median = {k: float(np.median([x[k] for x in r])) for k in r[0]}
+        base = base or median["total"]
+        print(json.dumps({"variant": v or "(quickstart)", f"{args.clock}_ms_per_step": median,
+                          "ratio_to_first": round(median["total"] / base, 3)}), flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--stages", nargs="+", default=["sdf", "deformation"], choices=["sdf", "deformation"])
@@ -325,6 +343,11 @@ def main() -> None:
     ap.add_argument("--sdf", nargs="*", default=[], help="Hydra overrides of the SDF stage")
     ap.add_argument("--deformation", nargs="*", default=[], help="Hydra overrides of the deformation stage")
     ap.add_argument("--json", type=Path, default=None, help="append every run's numbers to this JSON-lines file")
+    ap.add_argument("--compare-steps", nargs="+", default=None, metavar="OVERRIDES",
+                    help="only compare step times: one quoted, space-separated override list per variant of the first "
+                         "--stages stage (\"\" is the quickstart's), profiled in turn for --rounds rounds; prints "
+                         "each variant's median ms per step and its ratio to the first")
+    ap.add_argument("--rounds", type=int, default=3)
     args = ap.parse_args()
     for name in ("lightning", "lightning.pytorch", "lightning.fabric"):
         logging.getLogger(name).setLevel(logging.ERROR)
@@ -334,6 +357,8 @@ def main() -> None:
     torch.set_num_threads(threads)
     print(f"# stages {args.stages}, {args.minutes} min of {args.clock} clock each, {threads} threads, seeds "
           f"{args.seeds}, splits {args.splits}; overrides sdf {args.sdf} deformation {args.deformation}", flush=True)
+    if args.compare_steps:
+        return compare_steps(args)
     if args.profile_steps:
         for stage, cfg in configs.items():
             prof = profile_steps(stage, cfg, datamodule(cfg, cfg.dataset.split.group_by, 0), args.profile_steps,

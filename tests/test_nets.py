@@ -274,25 +274,3 @@ def test_skinning_temperature_and_kmeans_prior():
     for bad, match in [(dict(skinning_temperature=0.0), "temperature"), (dict(skinning_prior="fps"), "prior")]:
         with pytest.raises(ValueError, match=match):
             DeformationNet(**dict(TINY_DEF, **bad))
-
-
-def test_sdf_decoder_keeps_query_columns_fp32_under_autocast():
-    from fourd.nn.shape import SDFDecoder
-
-    torch.manual_seed(0)
-    exact = SDFDecoder(5, hidden_dim=32, num_layers=4, activation="relu", exact_inputs=3)
-    plain = SDFDecoder(5, hidden_dim=32, num_layers=4, activation="relu")
-    plain.load_state_dict(exact.state_dict())
-    x = torch.full((1, 2, 5), 0.1)
-    x[0, :, 0] = 0.4
-    x[0, 1, 0] += 2e-4  # below bf16's resolution at 0.4 (2^-9)
-    assert torch.allclose(exact(x), plain(x))  # no autocast: the same network
-    layer = exact.layers[0]
-    want = layer(x)[0, 1] - layer(x)[0, 0]  # fp32: what the 2e-4 step in the query changes in the first layer
-    with torch.autocast("cpu", dtype=torch.bfloat16):
-        e, p = SDFDecoder._linear_exact(layer, x, 0, 3), layer(x)
-        out = exact(x).float()
-    assert torch.equal(p[0, 0], p[0, 1])  # bf16 rounds the two queries to one
-    assert torch.allclose(e[0, 1] - e[0, 0], want, rtol=1e-3, atol=1e-7)  # fp32 query columns keep the step
-    ref = exact(x)
-    assert (out - ref).abs().max() < 0.02 * ref.abs().max() + 1e-3

@@ -99,13 +99,7 @@ class PlaneAutoEncoder(nn.Module):
 
 class SDFDecoder(nn.Module):
     """DeepSDF-style MLP: ``num_layers`` hidden layers of ``hidden_dim`` with the input concatenated again
-    at layer ``num_layers // 2``; input (..., in_dim) -> (..., out_dim).
-
-    ``exact_inputs``: the first so many input columns (the query coordinates) are multiplied in fp32 under
-    autocast, in the first layer and the skip layer; the other columns and layers run in the autocast dtype. bf16
-    keeps 8 significant bits, so a coordinate near 0.5 would otherwise be rounded by up to 0.001, the size of the
-    finest surface noise. Without autocast nothing changes.
-    """
+    at layer ``num_layers // 2``; input (..., in_dim) -> (..., out_dim)."""
 
     def __init__(
         self,
@@ -117,15 +111,11 @@ class SDFDecoder(nn.Module):
         activation: str = "softplus",
         softplus_beta: float = 100.0,
         skip: bool = True,
-        exact_inputs: int = 0,
     ):
         super().__init__()
         if num_layers < 1:
             raise ValueError(f"num_layers must be >= 1, got {num_layers}")
-        if not 0 <= exact_inputs <= in_dim:
-            raise ValueError(f"exact_inputs must be in [0, in_dim = {in_dim}], got {exact_inputs}")
         self.in_dim = in_dim
-        self.exact_inputs = int(exact_inputs)
         self.skip_layer = num_layers // 2 if (skip and num_layers > 1) else None
         self.layers = nn.ModuleList()
         for i in range(num_layers):
@@ -139,26 +129,12 @@ class SDFDecoder(nn.Module):
     def forward(self, x: Tensor) -> Tensor:
         if x.shape[-1] != self.in_dim:
             raise ValueError(f"x must have shape (..., {self.in_dim}), got {tuple(x.shape)}")
-        exact = self.exact_inputs and torch.is_autocast_enabled(x.device.type)
         h = x
         for i, layer in enumerate(self.layers):
             if i == self.skip_layer:
                 h = torch.cat([h, x], dim=-1) / math.sqrt(2.0)
-            if exact and i in (0, self.skip_layer):
-                start = h.shape[-1] - self.in_dim  # where x's columns begin: 0, or hidden_dim at the skip layer
-                h = self.act(self._linear_exact(layer, h, start, start + self.exact_inputs))
-            else:
-                h = self.act(layer(h))
+            h = self.act(layer(h))
         return self.out(h)
-
-    @staticmethod
-    def _linear_exact(layer: nn.Linear, h: Tensor, lo: int, hi: int) -> Tensor:
-        """``layer(h)`` with columns [lo, hi) of h multiplied in fp32, the rest in the autocast dtype."""
-        rest = torch.cat([h[..., :lo], h[..., hi:]], dim=-1)
-        w_rest = torch.cat([layer.weight[:, :lo], layer.weight[:, hi:]], dim=1)
-        with torch.autocast(h.device.type, enabled=False):
-            fine = nn.functional.linear(h[..., lo:hi].float(), layer.weight[:, lo:hi].float())
-        return nn.functional.linear(rest, w_rest, layer.bias) + fine
 
 
 class SDFNet(nn.Module):
@@ -238,7 +214,6 @@ class SDFNet(nn.Module):
             num_layers=decoder_layers,
             activation=activation,
             softplus_beta=softplus_beta,
-            exact_inputs=3,  # the query coordinates stay fp32 under autocast (bf16-mixed training, bf16 extraction)
         )
 
     @staticmethod
