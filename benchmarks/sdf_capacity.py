@@ -1,6 +1,6 @@
 """How well the quickstart's SDF representation fits its training shapes after a fixed number of steps.
 
-Composes the quickstart's SDF stage (conf/quickstart.yaml ``common`` + ``sdf`` overrides on conf/train.yaml), plus
+Composes the quickstart's SDF stage (`fourd.pipeline.quickstart.stage_overrides`: experiment=quickstart_sdf), plus
 any Hydra overrides given, and builds its `SDFModule`. Trains it with `SDFModule.losses` and the configured
 optimizer (learning rate, batch size, SDF samples per shape all from the config) on the frame-0 SDF samples of the
 first ``--shapes`` training items, for ``--steps`` steps, in a plain loop (no Lightning, no validation). Then prints
@@ -34,6 +34,7 @@ sys.path.insert(0, str(ROOT))
 import fourd.config  # noqa: E402,F401  (registers the config schemas)
 from fourd.data.datamodule import FourDDataModule  # noqa: E402
 from fourd.data.formats import MeshSequence  # noqa: E402
+from fourd.pipeline.quickstart import stage_overrides  # noqa: E402
 from fourd.systems.sdf import latent_mesh  # noqa: E402
 
 
@@ -41,7 +42,7 @@ def quickstart_sdf_config(overrides):
     """The train config of the quickstart's SDF stage with ``overrides`` on top; data paths made absolute."""
     q = OmegaConf.load(ROOT / "conf" / "quickstart.yaml")
     with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
-        cfg = compose("train", [f"dataset={q.dataset}", *q.common, *q.sdf, *overrides])
+        cfg = compose("train", [*stage_overrides(q, "sdf"), *overrides])
     for key in ("data_dir", "cache_dir"):
         cfg.dataset[key] = str(ROOT / cfg.dataset[key])
     return cfg

@@ -15,7 +15,7 @@ model:
   optimizer:
     lr: 5.0e-4
   scheduler:
-    step_size: 100
+    step_size: 60
   image_every_n_epochs: 50
 trainer:
-  max_epochs: 200              # 4,000 steps
+  max_epochs: 100              # 2,000 steps, ~3-4 min on 2 idle cores

@@ -20,5 +20,5 @@ model:
 dataset:
   batch_size: 16
 trainer:
-  max_epochs: 1000             # 10,000 steps, ~4 minutes
+  max_epochs: 400              # 4,000 steps, ~3 min on 2 idle cores
   val_every_n_epochs: 50

@@ -12,8 +12,9 @@ model:
   optimizer:
     lr: 5.0e-4
   scheduler:
-    step_size: 80
+    step_size: 60              # halve the learning rate after 1,200 steps
   mesh_every_n_epochs: 40
   mesh_resolution: 64
 trainer:
-  max_epochs: 120              # 2,400 steps: a 200-epoch run's best validation epoch was 103
+  max_epochs: 90               # 1,800 steps, ~8 min on 2 idle cores (0.26 s a step); the validation SDF L1 of the
+                               # 200-epoch run flattened from step 1,800 (README)
