@@ -6,7 +6,8 @@ Lightning for a budget of ``--minutes`` (no validation, no checkpoints), then me
 items of the test split (issue 15's table):
 
 * frame-0 volumetric IoU of the decoded mesh (one extraction at ``--resolution``) against the ground-truth
-  occupancy, and its Chamfer-L1 (`fourd.eval.metrics.iou_from_mesh`, `chamfer_l1`);
+  occupancy, and its Chamfer-L1 (`fourd.eval.metrics.iou_from_mesh`, `chamfer_l1`); beside them the IoU of the
+  field's own sign (SDF < 0) on the occupancy points, which needs no mesh;
 * the correspondence error (`correspondence_error`, with the ground-truth faces) of the ground-truth frame-0
   vertices (the whole mesh) skinned by the motion encoded from the item's sampled vertex tracks, beside the same
   error for holding frame 0 still;
@@ -213,12 +214,16 @@ def body_plan(name: str) -> str:
 
 def evaluate_sdf(net, ds, count: int, resolution: int, points: int) -> dict:
     rng = np.random.default_rng(0)
-    ious, chamfers, empty = [], [], 0
+    ious, chamfers, signs, empty = [], [], [], 0
     for i in range(count):
         a = ds.get_arrays(i)
         v0 = torch.as_tensor(a["mesh_vertices"][:1, a["vertex_indices"]])  # (1, V, 3)
         shape = net.encode(v0)[0]
         gt_v, faces = a["mesh_vertices"][0].astype(np.float64), a["faces"]
+        with torch.inference_mode():  # the field's own sign on the occupancy points, no mesh (as sdf_capacity.py)
+            occ_pred = net.sdf_from_latent(shape[None], torch.as_tensor(a["occupancy_points"][:1]))[0].numpy() < 0
+        occ_gt = a["occupancy"][0] > 0.5
+        signs.append(float((occ_pred & occ_gt).sum() / max((occ_pred | occ_gt).sum(), 1)))
         try:
             v, f, _ = extract_surface(net, shape, resolution=resolution)
         except ValueError:
@@ -231,7 +236,8 @@ def evaluate_sdf(net, ds, count: int, resolution: int, points: int) -> dict:
         pred_pts = interpolate_surface(v, f, *sample_surface(v, f, points, rng))
         gt_pts = interpolate_surface(gt_v, faces, *sample_surface(gt_v, faces, points, rng))
         chamfers.append(chamfer_l1(pred_pts, gt_pts))
-    return {"iou": float(np.mean(ious)), "chamfer_l1": float(np.mean(chamfers)), "no_surface": empty,
+    return {"iou": float(np.mean(ious)), "chamfer_l1": float(np.mean(chamfers)), "sign_iou": float(np.mean(signs)),
+            "no_surface": empty,
             "sdf_items": [{"name": ds.names[i], "iou": a, "chamfer_l1": c}
                           for i, (a, c) in enumerate(zip(ious, chamfers))]}
 
@@ -270,6 +276,7 @@ def evaluate_deformation(net, ds, count: int, in_place: float) -> dict:
 ROWS = [
     ("iou", "frame-0 IoU ↑", "{:.3f}"),
     ("chamfer_l1", "frame-0 Chamfer-L1 ↓", "{:.4f}"),
+    ("sign_iou", "... IoU of the field's sign (SDF < 0) on the same points, no mesh", "{:.3f}"),
     ("correspondence", "correspondence error ↓", "{:.4f}"),
     ("hold_still", "... holding frame 0 still", "{:.4f}"),
     ("in_place_ratio", "in-place sequences: error / holding still ↓", "{:.2f}"),
