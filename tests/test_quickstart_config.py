@@ -26,6 +26,7 @@ def test_quickstart_stages_compose(compose, stage):
         net = hydra.utils.instantiate(train_cfg.model.net)
         if stage == "deformation":
             assert net.motion_pooling == "parts" and net.motion_encoder is None and net.time_frequencies == 4
+            assert net.skinning_prior == "kmeans"
 
 
 def test_quickstart_retarget_names_are_checked():

@@ -50,3 +50,13 @@ def test_usage_weight_spreads_the_parts():
     assert on < 0.5 * off, (on, off)
     with pytest.raises(ValueError, match="usage_weight"):
         DeformationModule(DeformationNet(**TINY), optimizer=torch.optim.Adam, usage_weight=-1)
+
+
+def test_paper_deformation_config_keeps_plain_eq4(compose):
+    """model=deformation without an experiment: the paper's softmax skinning and loss; the quickstart's CPU choices
+    live in its experiment config."""
+    cfg = compose("train", ["model=deformation"])
+    net = cfg.model.net
+    assert (net.skinning_prior, net.skinning_temperature, cfg.model.usage_weight) == ("none", 1.0, 0.0)
+    module = __import__("hydra").utils.instantiate(cfg.model)
+    assert module.usage_weight == 0.0 and module.net.skinning_prior == "none"

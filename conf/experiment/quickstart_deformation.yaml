@@ -12,6 +12,7 @@ model:
     motion_pooling: parts      # follow each part through the vertex correspondences (fourd/nn/deformation.py)
     motion_planes: false       # part statistics alone: 5x cheaper steps, no worse at this budget
     time_frequencies: 4
+    skinning_prior: kmeans     # 15 of 16 parts in use, where the plain softmax used 5 (bird: 1); README, stage-1 fidelity
   optimizer:
     lr: 5.0e-4
   scheduler:
