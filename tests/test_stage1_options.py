@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import hydra
 import pytest
 import torch
 
@@ -58,5 +59,5 @@ def test_paper_deformation_config_keeps_plain_eq4(compose):
     cfg = compose("train", ["model=deformation"])
     net = cfg.model.net
     assert (net.skinning_prior, net.skinning_temperature, cfg.model.usage_weight) == ("none", 1.0, 0.0)
-    module = __import__("hydra").utils.instantiate(cfg.model)
+    module = hydra.utils.instantiate(cfg.model)
     assert module.usage_weight == 0.0 and module.net.skinning_prior == "none"
