@@ -2,8 +2,9 @@
 
 Composes the quickstart's SDF and deformation stages exactly as the quickstart does
 (`fourd.pipeline.quickstart.stage_overrides` on conf/train.yaml), plus any Hydra overrides given, trains each with
-Lightning for a budget of ``--minutes`` (no validation, no checkpoints), then measures on the first ``--items``
-items of the test split (issue 15's table):
+Lightning for a budget of ``--minutes`` (no validation, no checkpoints), then measures on ``--items`` items of the
+test split (the first ones, or with ``--pick spread`` spread over the split so every body plan is in; issue 15's
+table):
 
 * frame-0 volumetric IoU of the decoded mesh (one extraction at ``--resolution``) against the ground-truth
   occupancy, and its Chamfer-L1 (`fourd.eval.metrics.iou_from_mesh`, `chamfer_l1`); beside them the IoU of the
@@ -212,10 +213,18 @@ def body_plan(name: str) -> str:
     return re.match(r"[A-Za-z]+", name).group(0)
 
 
-def evaluate_sdf(net, ds, count: int, resolution: int, points: int) -> dict:
+def pick_items(ds, count: int, how: str) -> list:
+    """Indices of ``count`` items of ``ds``: the first ones, or spread evenly over the split."""
+    count = min(count, len(ds))
+    if how == "first":
+        return list(range(count))
+    return sorted({int(i) for i in np.linspace(0, len(ds) - 1, count).round()})
+
+
+def evaluate_sdf(net, ds, items, resolution: int, points: int) -> dict:
     rng = np.random.default_rng(0)
     ious, chamfers, signs, empty = [], [], [], 0
-    for i in range(count):
+    for i in items:
         a = ds.get_arrays(i)
         v0 = torch.as_tensor(a["mesh_vertices"][:1, a["vertex_indices"]])  # (1, V, 3)
         shape = net.encode(v0)[0]
@@ -238,14 +247,13 @@ def evaluate_sdf(net, ds, count: int, resolution: int, points: int) -> dict:
         chamfers.append(chamfer_l1(pred_pts, gt_pts))
     return {"iou": float(np.mean(ious)), "chamfer_l1": float(np.mean(chamfers)), "sign_iou": float(np.mean(signs)),
             "no_surface": empty,
-            "sdf_items": [{"name": ds.names[i], "iou": a, "chamfer_l1": c}
-                          for i, (a, c) in enumerate(zip(ious, chamfers))]}
+            "sdf_items": [{"name": ds.names[i], "iou": a, "chamfer_l1": c} for i, a, c in zip(items, ious, chamfers)]}
 
 
-def evaluate_deformation(net, ds, count: int, in_place: float) -> dict:
+def evaluate_deformation(net, ds, indices, in_place: float) -> dict:
     errs, still, ratios_in_place, parts, per_plan, items = [], [], [], [], {}, []
     with torch.inference_mode():
-        for i in range(count):
+        for i in indices:
             a = ds.get_arrays(i)
             verts = torch.as_tensor(a["mesh_vertices"][:, a["vertex_indices"]])[None]  # (1, T, V, 3)
             v0 = verts[:, 0]
@@ -342,7 +350,10 @@ def main() -> None:
     ap.add_argument("--minutes-deformation", type=float, default=None, help="the deformation's budget (default --minutes)")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--splits", nargs="+", default=["sequence", "identity"], choices=["sequence", "identity"])
-    ap.add_argument("--items", type=int, default=12, help="first N test items")
+    ap.add_argument("--items", type=int, default=12, help="N test items")
+    ap.add_argument("--pick", default="first", choices=["first", "spread"],
+                    help="the first N test items (sorted by name: the first body plans only), or N spread evenly "
+                         "over the split (every body plan)")
     ap.add_argument("--resolution", type=int, default=128, help="mesh extraction grid")
     ap.add_argument("--chamfer-points", type=int, default=10000)
     ap.add_argument("--in-place", type=float, default=0.15, help="root travel / frame-0 diagonal of an in-place item")
@@ -385,12 +396,13 @@ def main() -> None:
                                            max_steps=args.max_steps)
                 row[f"{stage}_steps"] = info["steps"]
                 row[f"{stage}_train"] = info
-                test, count = dm.dataset("test"), min(args.items, len(dm.dataset("test")))
-                row["items"] = count
+                test = dm.dataset("test")
+                items = pick_items(test, args.items, args.pick)
+                row["items"] = len(items)
                 if stage == "sdf":
-                    row.update(evaluate_sdf(module.net, test, count, args.resolution, args.chamfer_points))
+                    row.update(evaluate_sdf(module.net, test, items, args.resolution, args.chamfer_points))
                 else:
-                    row.update(evaluate_deformation(module.net, test, count, args.in_place))
+                    row.update(evaluate_deformation(module.net, test, items, args.in_place))
             results[split].append(row)
             print(json.dumps({k: v for k, v in row.items() if not k.endswith("_items")}), flush=True)
             if args.json is not None:
