@@ -203,14 +203,16 @@ class _HparamsMetric(L.Callback):
                 logger.log_metrics({"hp_metric": float(value)}, step=trainer.global_step)
 
 
-def build_trainer(cfg: DictConfig, run_dir: Path, monitor: str) -> L.Trainer:
+def build_trainer(cfg: DictConfig, run_dir: Path, monitor: str, callbacks=()) -> L.Trainer:
     """The Trainer of a run: placement from ``cfg.hardware``, every ``cfg.trainer`` key passed through, the loggers
-    of ``cfg.logger`` and the callbacks of ``cfg.callbacks`` (plus last.ckpt), all under ``run_dir``."""
+    of ``cfg.logger`` and the callbacks of ``cfg.callbacks`` (plus last.ckpt, and ``callbacks`` given in Python),
+    all under ``run_dir``."""
     hw = cfg.hardware
     return L.Trainer(
         accelerator=hw.accelerator, devices=hw.devices, strategy=hw.strategy, precision=hw.precision,
         num_nodes=hw.num_nodes, default_root_dir=str(run_dir), logger=build_loggers(cfg, run_dir) or False,
-        callbacks=build_callbacks(cfg, run_dir, monitor) + [_HparamsMetric(optimized_metric_name(cfg, monitor))],
+        callbacks=build_callbacks(cfg, run_dir, monitor) + [_HparamsMetric(optimized_metric_name(cfg, monitor)),
+                                                            *callbacks],
         **trainer_arguments(cfg),
     )
 
@@ -315,10 +317,11 @@ def ddp_child_argv(argv: list, environ=os.environ) -> Optional[list]:
             "hydra.output_subdir=null", f"hydra.job.name=train_ddp_process_{rank}"]
 
 
-def train(cfg: DictConfig, run_dir: Optional[Path] = None) -> dict:
+def train(cfg: DictConfig, run_dir: Optional[Path] = None, *, callbacks=()) -> dict:
     """Train ``cfg.model`` on ``cfg.dataset``; returns ``{"run_dir", "last", "best", "metrics", "global_step",
     "optimized_metric", "optimized_metric_name"}`` (``optimized_metric``: the last value of ``cfg.optimized_metric``,
-    by default the model's validation metric, or None if it was never logged).
+    by default the model's validation metric, or None if it was never logged). ``callbacks``: more Lightning
+    callbacks for the Trainer (the quickstart's progress lines).
 
     A NaN or infinite loss raises `NonFiniteLossError` (with the path of the last good checkpoint in the log).
     """
@@ -347,7 +350,7 @@ def train(cfg: DictConfig, run_dir: Optional[Path] = None) -> dict:
         module.latents_file = module.latents_file or str(run_dir / "latents.npz")
         ensure_latents(module.latents_file, module.stage1, FourDDataModule(cfg.dataset, seed=cfg.seed, progress=False))
     datamodule = build_datamodule(cfg, module)
-    trainer = build_trainer(cfg, run_dir, module.monitor)
+    trainer = build_trainer(cfg, run_dir, module.monitor, callbacks)
     log_hyperparameters(trainer, cfg)
     last = run_dir / "checkpoints" / "last.ckpt"
     try:
