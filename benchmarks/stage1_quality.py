@@ -337,6 +337,21 @@ def compare_steps(args) -> None:
                           "ratio_to_first": round(median["total"] / base, 3)}), flush=True)
 
 
+def measure_checkpoints(args, configs) -> None:
+    """The table's rows for trained checkpoints, on the cached (sequence) split's test items."""
+    from fourd.pipeline.stage1 import Stage1
+
+    stage1 = Stage1.from_checkpoints(*args.checkpoints)
+    cfg = next(iter(configs.values()))
+    test = datamodule(cfg, "sequence", 0).dataset("test")
+    items = pick_items(test, args.items, args.pick)
+    row = {"checkpoints": [str(p) for p in args.checkpoints], "items": len(items)}
+    row.update(evaluate_sdf(stage1.sdf, test, items, args.resolution, args.chamfer_points))
+    row.update(evaluate_deformation(stage1.deformation, test, items, args.in_place))
+    print(json.dumps({k: v for k, v in row.items() if not k.endswith("_items")}), flush=True)
+    print(table({"sequence": [row]}, [0]))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--stages", nargs="+", default=["sdf", "deformation"], choices=["sdf", "deformation"])
@@ -365,6 +380,9 @@ def main() -> None:
                          "--stages stage (\"\" is the quickstart's), profiled in turn for --rounds rounds; prints "
                          "each variant's median ms per step and its ratio to the first")
     ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--checkpoints", nargs=2, type=Path, default=None, metavar=("SDF", "DEFORMATION"),
+                    help="no training: measure these trained stage-1 checkpoints (e.g. a quickstart run's) on the "
+                         "cached test split")
     args = ap.parse_args()
     for name in ("lightning", "lightning.pytorch", "lightning.fabric"):
         logging.getLogger(name).setLevel(logging.ERROR)
@@ -376,6 +394,8 @@ def main() -> None:
           f"{args.seeds}, splits {args.splits}; overrides sdf {args.sdf} deformation {args.deformation}", flush=True)
     if args.compare_steps:
         return compare_steps(args)
+    if args.checkpoints:
+        return measure_checkpoints(args, configs)
     if args.profile_steps:
         for stage, cfg in configs.items():
             prof = profile_steps(stage, cfg, datamodule(cfg, cfg.dataset.split.group_by, 0), args.profile_steps,
