@@ -103,6 +103,16 @@ def mesh_folder_dir(tmp_path_factory) -> Path:
     return write_mesh_folder_dataset(tmp_path_factory.mktemp("meshes"))
 
 
+def load_script(path):
+    """A script outside the package (benchmarks/, docs/) imported as a module, for testing its functions."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(Path(path).stem, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 @pytest.fixture(scope="session")
 def anime_dir(tmp_path_factory) -> Path:
     return write_anime_dataset(tmp_path_factory.mktemp("anime"))
@@ -144,14 +154,15 @@ TINY_NET = [
     "model.net.encoder_blocks=2", "model.net.encoder_unet=false", "model.net.decoder_layers=3",
     "model.net.decoder_hidden=32",
 ]
-TINY_SDF = TINY_NET + ["model.net.latent_dim=16", "model.net.ae_channels=[16]", "model.mesh_resolution=16",
-                       "model.mesh_every_n_epochs=1", "model.chamfer_points=500"]
+TINY_SDF = TINY_NET + ["model.net.latent_dim=16", "model.net.ae_channels=[16]", "callbacks.sdf_meshes.resolution=16",
+                       "callbacks.sdf_meshes.every_n_epochs=1", "callbacks.sdf_meshes.chamfer_points=500"]
 TINY_DEFORMATION = TINY_NET + ["model.net.num_parts=4", "model.net.latent_dim=8", "model.net.classifier_hidden=[16]",
-                               "model.image_every_n_epochs=1"]
+                               "callbacks.deformation_pictures.every_n_epochs=1"]
 TINY_DIFFUSION = ["model.prior.width=32",
                   "model.prior.depth=2", "model.prior.heads=2", "model.condition_encoder.out_dim=16",
                   "model.condition_encoder.num_tokens=4", "model.condition_encoder.hidden=16",
-                  "model.sampler.steps=4", "model.sample_every_n_epochs=1", "model.preview_resolution=16"]
+                  "model.sampler.steps=4", "callbacks.diffusion_samples.every_n_epochs=1",
+                  "callbacks.diffusion_samples.resolution=16"]
 
 
 def tiny_train_overrides(data_dir, cache_dir, output_dir, dataset="deformingthings4d") -> list:

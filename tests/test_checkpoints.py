@@ -42,7 +42,8 @@ def test_every_target_in_the_configs_is_allowed():
     for path in Path(CONF_DIR).rglob("*.yaml"):
         node = OmegaConf.to_container(OmegaConf.load(path), resolve=False)
         if isinstance(node, dict):
-            node.pop("hydra", None)  # sweepers and their samplers (hparams_search/): Hydra's, never in a checkpoint
+            for key in ("hydra", "callbacks", "logger"):  # sweepers, callbacks, loggers: never in a checkpoint's model
+                node.pop(key, None)
         seen |= set(_targets(node))
     seen = {t for t in seen if not t.startswith(("hydra", "lightning"))}  # launchers, loggers: never from files
     assert seen and seen <= ALLOWED_TARGETS, seen - ALLOWED_TARGETS
@@ -248,3 +249,25 @@ def test_lightning_load_from_checkpoint_restores_each_system(tiny_checkpoints):
         assert all(torch.equal(state[k], v) for k, v in saved["state_dict"].items())
     module = LatentDiffusionModule.load_from_checkpoint(tiny_checkpoints["diffusion"])
     assert module.latent_dim == module.prior.latent_dim == 16 + 4 * 8  # the layout read from the stage-1 networks
+
+
+def test_systems_and_data_import_neither_io_nor_eval():
+    """Pictures and mesh metrics are callbacks (fourd.io.callbacks, fourd.eval.callbacks): the LightningModules and
+    the datamodule only wire networks, losses and data."""
+    code = ("import sys, fourd.systems.sdf, fourd.systems.deformation, fourd.systems.diffusion, fourd.data.datamodule;"
+            "print(sorted(m for m in sys.modules if m.startswith(('fourd.io', 'fourd.eval'))))")
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and out.stdout.strip() == "[]", out.stdout + out.stderr
+
+
+def test_callbacks_draw_only_when_due():
+    from types import SimpleNamespace
+
+    from fourd.io.callbacks import drawing_epoch
+
+    def trainer(epoch, sanity=False, fast=False):
+        return SimpleNamespace(current_epoch=epoch, sanity_checking=sanity, fast_dev_run=fast)
+
+    assert drawing_epoch(trainer(50), 25) and not drawing_epoch(trainer(51), 25)
+    assert not drawing_epoch(trainer(50), 0) and not drawing_epoch(trainer(0, sanity=True), 1)
+    assert drawing_epoch(trainer(3, fast=True), 25)

@@ -20,8 +20,8 @@ from fourd.systems.sdf import SDFModule
 
 RES = 24
 # enough steps at a higher learning rate that the tiny SDF has a zero level set (one epoch often has none)
-SDF_TRAIN = ["trainer.max_epochs=12", "model.optimizer.lr=3e-3", "model.mesh_every_n_epochs=0"]
-DEFORMATION_TRAIN = ["trainer.max_epochs=2", "model.optimizer.lr=1e-3", "model.image_every_n_epochs=0"]
+SDF_TRAIN = ["trainer.max_epochs=12", "model.optimizer.lr=3e-3", "callbacks.sdf_meshes.every_n_epochs=0"]
+DEFORMATION_TRAIN = ["trainer.max_epochs=2", "model.optimizer.lr=1e-3", "callbacks.deformation_pictures.every_n_epochs=0"]
 
 
 @pytest.fixture(scope="module")

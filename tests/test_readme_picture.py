@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import importlib.util
+
 from pathlib import Path
 
 import numpy as np
@@ -10,16 +10,13 @@ import pytest
 
 from fourd.io.export import export_sequence
 
-from conftest import moving_shape
+from conftest import load_script, moving_shape
 
 SCRIPT = Path(__file__).resolve().parents[1] / "docs" / "make_readme_picture.py"
 
 
 def _script():
-    spec = importlib.util.spec_from_file_location("make_readme_picture", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script(SCRIPT)
 
 
 def test_picture_of_a_run_samples(tmp_path):

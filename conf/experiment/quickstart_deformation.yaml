@@ -17,6 +17,8 @@ model:
     lr: 5.0e-4
   scheduler:
     step_size: 60
-  image_every_n_epochs: 50
 trainer:
   max_epochs: 100              # 2,000 steps, ~3-4 min on 2 idle cores
+callbacks:
+  deformation_pictures:
+    every_n_epochs: 50

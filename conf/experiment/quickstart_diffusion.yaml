@@ -14,7 +14,6 @@ model:
     heads: 4
   optimizer:
     lr: 5.0e-4
-  sample_every_n_epochs: 1     # previews at every validation pass
   sampler:
     steps: 50
 dataset:
@@ -22,3 +21,6 @@ dataset:
 trainer:
   max_epochs: 400              # 4,000 steps, ~3 min on 2 idle cores
   val_every_n_epochs: 50
+callbacks:
+  diffusion_samples:
+    every_n_epochs: 1          # previews at every validation pass

@@ -13,8 +13,10 @@ model:
     lr: 5.0e-4
   scheduler:
     step_size: 60              # halve the learning rate after 1,200 steps
-  mesh_every_n_epochs: 40
-  mesh_resolution: 64
 trainer:
   max_epochs: 90               # 1,800 steps, ~8 min on 2 idle cores (0.26 s a step); the validation SDF L1 of the
                                # 200-epoch run flattened from step 1,800 (README)
+callbacks:
+  sdf_meshes:
+    every_n_epochs: 40
+    resolution: 64

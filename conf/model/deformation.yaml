@@ -39,10 +39,13 @@ model:
     gamma: 0.5
   norm_order: 2
   usage_weight: 0.0            # weight of log K - H(mean part usage), pulls weight onto unused parts (0: the paper's Eq. 4)
-  image_every_n_epochs: 25
-  image_frames: 6
 dataset:
   batch_size: 4
 trainer:
   max_epochs: 2000
 run_name: deformation
+callbacks:
+  deformation_pictures:  # TensorBoard: a validation sequence skinned beside its ground truth, the skinning weights
+    _target_: fourd.io.callbacks.DeformationPictures
+    every_n_epochs: 25   # 0: never
+    frames: 6

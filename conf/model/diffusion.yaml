@@ -45,12 +45,15 @@ model:
     _partial_: true
     lr: 1.0e-5
   scheduler: null
-  sample_every_n_epochs: 100
-  num_preview_samples: 2
-  preview_resolution: 64
-  preview_frames: 6
 dataset:
   batch_size: 16
 trainer:
   max_epochs: 4000
 run_name: diffusion
+callbacks:
+  diffusion_samples:     # TensorBoard: samples of the prior decoded by the frozen stage 1 (fourd/io/callbacks.py)
+    _target_: fourd.io.callbacks.DiffusionSamples
+    every_n_epochs: 100  # 0: never
+    num_samples: 2
+    resolution: 64
+    frames: 6

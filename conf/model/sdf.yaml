@@ -34,12 +34,15 @@ model:
   clamp: null
   kl_weight: 0.0
   eikonal_weight: 0.0
-  mesh_every_n_epochs: 25
-  mesh_resolution: 128
-  num_mesh_items: 2
-  chamfer_points: 10000
 dataset:
   batch_size: 4
 trainer:
   max_epochs: 2000
 run_name: sdf
+callbacks:
+  sdf_meshes:            # validation meshes: val/iou, val/chamfer_l1 and TensorBoard pictures (fourd/eval/callbacks.py)
+    _target_: fourd.eval.callbacks.SDFMeshes
+    every_n_epochs: 25   # 0: never
+    resolution: 128      # marching-cubes grid samples per axis
+    num_items: 2         # validation items meshed per pass
+    chamfer_points: 10000

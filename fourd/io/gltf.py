@@ -120,6 +120,18 @@ class _BlobBuilder:
         return b"".join(self.chunks)
 
 
+def _save_glb(gltf: gl.GLTF2, blob: "_BlobBuilder", path, who: str) -> Path:
+    """Attach the binary blob as the one buffer and write the ``.glb`` atomically."""
+    data = blob.blob()
+    gltf.buffers.append(gl.Buffer(byteLength=len(data)))
+    gltf.set_binary_blob(data)
+    path = Path(path)
+    with atomic_path(path, suffix=".glb") as tmp:
+        if not gltf.save_binary(str(tmp)):
+            raise OSError(f"{who}: pygltflib failed to write {path}")
+    return path
+
+
 def _check_seq(seq, where: str) -> MeshSequence:
     if not isinstance(seq, MeshSequence):
         raise ValueError(f"{where}: seq must be a MeshSequence, got {type(seq).__name__}")
@@ -207,14 +219,7 @@ def write_animated_glb(
             anim.extras = {_CLOSING_KEY: True}
         gltf.animations.append(anim)
 
-    data = blob.blob()
-    gltf.buffers.append(gl.Buffer(byteLength=len(data)))
-    gltf.set_binary_blob(data)
-    path = Path(path)
-    with atomic_path(path, suffix=".glb") as tmp:
-        if not gltf.save_binary(str(tmp)):
-            raise OSError(f"write_animated_glb: pygltflib failed to write {path}")
-    return path
+    return _save_glb(gltf, blob, path, "write_animated_glb")
 
 
 # ------------------------------------------------------------------------------------------------------- reading

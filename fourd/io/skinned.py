@@ -34,9 +34,9 @@ from typing import Dict, List, Tuple
 import numpy as np
 import pygltflib as gl
 
-from fourd.data.formats import FormatError, MeshSequence, atomic_path
-from fourd.io.gltf import (ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER, _CLOSING_KEY, _BlobBuilder, _read_accessor, frame_range,
-                           vertex_normals)
+from fourd.data.formats import FormatError, MeshSequence
+from fourd.io.gltf import (ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER, _CLOSING_KEY, _BlobBuilder, _read_accessor, _save_glb,
+                           frame_range, vertex_normals)
 
 __all__ = ["RigReport", "top_weights", "write_rigged_glb", "read_skinned_glb"]
 
@@ -234,13 +234,7 @@ def write_rigged_glb(
         anim.extras = {_CLOSING_KEY: True}
     gltf.animations.append(anim)
 
-    data = blob.blob()
-    gltf.buffers.append(gl.Buffer(byteLength=len(data)))
-    gltf.set_binary_blob(data)
-    path = Path(path)
-    with atomic_path(path, suffix=".glb") as tmp:
-        if not gltf.save_binary(str(tmp)):
-            raise OSError(f"write_rigged_glb: pygltflib failed to write {path}")
+    path = _save_glb(gltf, blob, path, "write_rigged_glb")
     return RigReport(path=path, num_parts=k, num_frames=num_t, dropped_weight_max=float(dropped.max()),
                      dropped_weight_mean=float(dropped.mean()), position_error_max=float(err.max()),
                      position_error_mean=float(err.mean()))

@@ -1,13 +1,13 @@
 """What every system shares: optimiser / scheduler from partial configs, the non-finite-loss guard, the config
-stored in each checkpoint (so a checkpoint rebuilds its own network), safe loading from a checkpoint
-(``SDFModule.load_from_checkpoint(path)``, through `fourd.checkpoints`), and TensorBoard helpers."""
+stored in each checkpoint (so a checkpoint rebuilds its own network) and safe loading from a checkpoint
+(``SDFModule.load_from_checkpoint(path)``, through `fourd.checkpoints`). Pictures and mesh metrics for TensorBoard
+are callbacks: `fourd.io.callbacks`, `fourd.eval.callbacks`."""
 
 from __future__ import annotations
 
 from typing import Any, Callable, Dict, Optional
 
 import lightning as L
-import numpy as np
 import torch
 
 from fourd.checkpoints import CheckpointError, checkpoint_file, instantiate, read_checkpoint
@@ -87,44 +87,9 @@ class BaseModule(L.LightningModule):
         opt = opt[0] if isinstance(opt, list) else opt
         self.log("train/lr", opt.param_groups[0]["lr"], on_step=False, on_epoch=True, batch_size=1, sync_dist=True)
 
-    # ---------------------------------------------------------------------------------------------- TensorBoard
-    @property
-    def tensorboard(self):
-        """The TensorBoard SummaryWriter, or None when no TensorBoard logger is attached."""
-        from lightning.pytorch.loggers import TensorBoardLogger
-
-        for logger in self.loggers:
-            if isinstance(logger, TensorBoardLogger):
-                return logger.experiment
-        return None
-
-    def log_image(self, tag: str, image: np.ndarray) -> None:
-        tb = self.tensorboard
-        if tb is not None:
-            tb.add_image(tag, image, self.global_step, dataformats="HWC")
-
-    def log_mesh(self, tag: str, vertices: np.ndarray, faces: np.ndarray, colors: Optional[np.ndarray] = None) -> None:
-        tb = self.tensorboard
-        if tb is not None and len(faces):
-            kw = {}
-            if colors is not None:
-                kw["colors"] = torch.as_tensor((np.asarray(colors) * 255).astype(np.uint8))[None]
-            tb.add_mesh(tag, vertices=torch.as_tensor(vertices)[None], faces=torch.as_tensor(faces.astype(np.int32))[None],
-                        global_step=self.global_step, **kw)
-
-    def visual_epoch(self, every: int) -> bool:
-        """Whether this validation pass draws pictures (every ``every`` epochs; never in sanity checking)."""
-        return every > 0 and not self.trainer.sanity_checking and (self.current_epoch % every == 0 or self.trainer.fast_dev_run)
-
 
 def cls_of(config: Dict[str, Any]) -> type:
     """The system class a run config's (allowlisted) ``model._target_`` names."""
     from hydra.utils import get_class
 
     return get_class(config["model"]["_target_"])
-
-
-def val_dataset(module: L.LightningModule, split: str = "val"):
-    """The split's `FourDDataset` when the module trains under a `FourDDataModule`, else None."""
-    dm = getattr(module.trainer, "datamodule", None)
-    return dm.dataset(split) if dm is not None and hasattr(dm, "dataset") else None

@@ -32,8 +32,6 @@ class LatentDiffusionModule(BaseModule):
         condition_encoder: the point-cloud encoder (`fourd.nn.condition.PointCloudEncoder`) when conditional.
         condition_dropout: probability of dropping the condition per sample (classifier-free guidance).
         sampler: ``{"name": ddpm|ddim, "steps", "eta", "guidance_scale"}`` for previews and generation.
-        sample_every_n_epochs: draw generated samples into TensorBoard every so many epochs (0: never).
-        num_preview_samples, preview_resolution, preview_frames: their number, mesh resolution and frames.
     """
 
     monitor = "val/loss"
@@ -42,8 +40,7 @@ class LatentDiffusionModule(BaseModule):
                  scheduler: Optional[Callable] = None, stage1: Union[Stage1, Dict[str, str]],
                  latents_file: Optional[str] = None, condition: str = "none",
                  condition_encoder: Optional[nn.Module] = None, condition_dropout: float = 0.1,
-                 sampler: Optional[Dict] = None, sample_every_n_epochs: int = 100, num_preview_samples: int = 2,
-                 preview_resolution: int = 64, preview_frames: int = 6):
+                 sampler: Optional[Dict] = None):
         super().__init__(optimizer=optimizer, scheduler=scheduler)
         if condition not in ("none", "pointcloud"):
             raise ValueError(f"model.condition must be 'none' or 'pointcloud' for diffusion, got {condition!r}")
@@ -64,10 +61,6 @@ class LatentDiffusionModule(BaseModule):
         self.condition_dropout = condition_dropout
         self.latents_file = latents_file
         self.sampler = {"name": "ddim", "steps": 50, "eta": 0.0, "guidance_scale": 1.0, **(sampler or {})}
-        self.sample_every_n_epochs = sample_every_n_epochs
-        self.num_preview_samples = num_preview_samples
-        self.preview_resolution = preview_resolution
-        self.preview_frames = preview_frames
         self.register_buffer("latent_mean", torch.zeros(self.latent_dim))
         self.register_buffer("latent_std", torch.ones(self.latent_dim))
         self.register_buffer("stats_set", torch.tensor(False))
@@ -136,8 +129,6 @@ class LatentDiffusionModule(BaseModule):
         gen = torch.Generator(device=self.device).manual_seed(1000 + batch_idx)  # the same noise every epoch
         parts = self.losses(batch, generator=gen)
         self.log("val/loss", parts["loss"], prog_bar=True, on_epoch=True, batch_size=len(batch["latent"]), sync_dist=True)
-        if batch_idx == 0 and self.visual_epoch(self.sample_every_n_epochs) and self.tensorboard is not None:
-            self._previews(batch)
 
     # ------------------------------------------------------------------------------------------ sampling
     @torch.no_grad()
@@ -157,21 +148,3 @@ class LatentDiffusionModule(BaseModule):
         shape, motion = self.split_latent(z[None])
         times = torch.linspace(0, 1, num_frames, device=z.device)
         return self.stage1.decode(shape[0], motion[0], times, resolution=resolution, **kwargs)
-
-    def _previews(self, batch) -> None:
-        from fourd.io.preview import comparison_image
-
-        n = min(self.num_preview_samples, len(batch["latent"]))
-        cond = batch["condition_points"][:n] if self.condition_encoder is not None else None
-        z = self.sample(n, condition_points=cond, seed=0)
-        rows = []
-        for i in range(n):
-            try:
-                seq = self.decode(z[i], self.preview_frames, resolution=self.preview_resolution)
-            except ValueError:
-                continue  # an early model may decode no surface
-            rows.append((f"sample {i}", seq))
-            if cond is not None:
-                rows.append((f"condition {i}", cond[i].cpu().numpy()[None].repeat(self.preview_frames, 0)))
-        if rows:
-            self.log_image("val/samples", comparison_image(rows, num_frames=self.preview_frames, size=128))
