@@ -106,8 +106,10 @@ def test_callback_groups_fill_the_monitor_and_run_folder(compose, tmp_path):
     # no progress bar when trainer.progress_bar=false; callbacks=none keeps only last.ckpt
     quiet = build_callbacks(compose("train", ["trainer.progress_bar=false"]), tmp_path, "m")
     assert not any(isinstance(cb, RichProgressBar) for cb in quiet)
-    only = build_callbacks(compose("train", ["callbacks=none"]), tmp_path, "m")
-    assert len(only) == 1 and only[0].filename == "last"
+    only = build_callbacks(compose("train", ["callbacks=none"]), tmp_path, "m")  # the model's own callbacks stay
+    from fourd.eval.callbacks import SDFMeshes
+
+    assert len(only) == 2 and isinstance(only[0], SDFMeshes) and only[1].filename == "last"
     with pytest.raises(ValueError, match="callbacks.bad"):
         build_callbacks(compose("train", ["+callbacks.bad._target_=no.such.Callback"]), tmp_path, "m")
 
