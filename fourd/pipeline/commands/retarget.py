@@ -23,20 +23,12 @@ from typing import Optional, Tuple
 import numpy as np
 import torch
 
-from fourd.data.formats import FormatError, MeshSequence
+from fourd.data.formats import MeshSequence, read_npz_sequence
 from fourd.io.export import MESH_EXTENSIONS, load_mesh
 from fourd.pipeline.commands import command_device
 from fourd.pipeline.commands.sample import append_jsonl, check_resolution, command_dataset, write_item
 from fourd.pipeline.retarget import retarget
 from fourd.pipeline.stage1 import Stage1
-
-
-def _read_npz_sequence(path: Path) -> MeshSequence:
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            return MeshSequence(data["vertices"], data["faces"])
-    except (OSError, KeyError, ValueError) as exc:
-        raise FormatError(path, f"not a sequence npz with 'vertices' (T, N, 3) and 'faces' (F, 3) ({exc})") from exc
 
 
 class _Items:
@@ -77,7 +69,7 @@ def _resolve(spec: str, c, items: _Items, *,
     if path.suffix.lower() == ".npz":
         if not path.is_file():
             raise ValueError(f"{spec!r}: no such file")
-        seq = _read_npz_sequence(path)
+        seq = read_npz_sequence(path)
         lat = path.with_name(f"{path.stem}_latent.npz")
         if c.motion_from_latent and lat.is_file():
             with np.load(lat, allow_pickle=False) as data:
