@@ -7,7 +7,9 @@ test split (the first ones, or with ``--pick spread`` spread over the split so e
 table):
 
 * frame-0 volumetric IoU of the decoded mesh (one extraction at ``--resolution``) against the ground-truth
-  occupancy, and its Chamfer-L1 (`fourd.eval.metrics.iou_from_mesh`, `chamfer_l1`); beside them the IoU of the
+  occupancy (the item's 4,096 uniform points, as the issue measured it, and `box_iou_from_meshes`: the same volume
+  ratio estimated from 40,000 points, half of them in the ground truth's box, for a shape that holds only a few
+  uniform points), and its Chamfer-L1 (`fourd.eval.metrics.iou_from_mesh`, `chamfer_l1`); beside them the IoU of the
   field's own sign (SDF < 0) on the occupancy points, which needs no mesh;
 * the correspondence error (`correspondence_error`, with the ground-truth faces) of the ground-truth frame-0
   vertices (the whole mesh) skinned by the motion encoded from the item's sampled vertex tracks, beside the same
@@ -62,7 +64,7 @@ sys.path.insert(0, str(ROOT))
 import fourd.config  # noqa: E402,F401  (registers the config schemas)
 from fourd.data.datamodule import SPLITS, FourDDataModule, FourDDataset  # noqa: E402
 from fourd.data.preprocess import make_split  # noqa: E402
-from fourd.eval.metrics import chamfer_l1, correspondence_error, iou_from_mesh  # noqa: E402
+from fourd.eval.metrics import box_iou_from_meshes, chamfer_l1, correspondence_error, iou_from_mesh  # noqa: E402
 from fourd.ops.mesh_sdf import interpolate_surface, sample_surface  # noqa: E402
 from fourd.pipeline.quickstart import stage_overrides  # noqa: E402
 
@@ -93,7 +95,7 @@ def datamodule(cfg, group_by: str, seed: int) -> FourDDataModule:
         names = [i for s in index["sequences"] if lookup[s[key]] == part for i in s["items"]]
         dm.datasets[part] = FourDDataset(dm.cache_dir / "items", names, sdf_points=dm.cfg.sdf_points_per_item,
                                          occupancy_points=dm.cfg.occupancy_points_per_item,
-                                         train=part == "train", seed=seed)
+                                         train=part == "train", seed=seed, in_memory=dm.cfg.in_memory)
     return dm
 
 
@@ -219,9 +221,9 @@ def pick_items(ds, count: int, how: str) -> list:
     return sorted({int(i) for i in np.linspace(0, len(ds) - 1, count).round()})
 
 
-def evaluate_sdf(net, ds, items, resolution: int, points: int) -> dict:
+def evaluate_sdf(net, ds, items, resolution: int, points: int, box_points: int = 40_000) -> dict:
     rng = np.random.default_rng(0)
-    ious, chamfers, signs, empty = [], [], [], 0
+    ious, box_ious, chamfers, signs, empty = [], [], [], [], 0
     for i in items:
         a = ds.get_arrays(i)
         v0 = torch.as_tensor(a["mesh_vertices"][:1, a["vertex_indices"]])  # (1, V, 3)
@@ -234,15 +236,17 @@ def evaluate_sdf(net, ds, items, resolution: int, points: int) -> dict:
         v, f = net.extract_mesh(shape, resolution=resolution)
         if len(f) == 0:
             ious.append(0.0)
+            box_ious.append(0.0)
             chamfers.append(1.0)  # no surface: the cube's size as the error (as SDFModule's validation)
             empty += 1
             continue
         v = np.asarray(v, np.float64)
         ious.append(iou_from_mesh(v, f, a["occupancy_points"][0], a["occupancy"][0]))
+        box_ious.append(box_iou_from_meshes(v, f, gt_v, faces, num_points=box_points, rng=rng))
         pred_pts = interpolate_surface(v, f, *sample_surface(v, f, points, rng))
         gt_pts = interpolate_surface(gt_v, faces, *sample_surface(gt_v, faces, points, rng))
         chamfers.append(chamfer_l1(pred_pts, gt_pts))
-    return {"iou": float(np.mean(ious)), "chamfer_l1": float(np.mean(chamfers)), "sign_iou": float(np.mean(signs)),
+    return {"iou": float(np.mean(ious)), "box_iou": float(np.mean(box_ious)), "chamfer_l1": float(np.mean(chamfers)), "sign_iou": float(np.mean(signs)),
             "no_surface": empty,
             "sdf_items": [{"name": ds.names[i], "iou": a, "chamfer_l1": c} for i, a, c in zip(items, ious, chamfers)]}
 
@@ -282,6 +286,7 @@ def evaluate_deformation(net, ds, indices, in_place: float) -> dict:
 # ------------------------------------------------------------------------------------------------------ table
 ROWS = [
     ("iou", "frame-0 IoU ↑", "{:.3f}"),
+    ("box_iou", "... the same IoU, estimated with points concentrated around the ground truth (less noise)", "{:.3f}"),
     ("chamfer_l1", "frame-0 Chamfer-L1 ↓", "{:.4f}"),
     ("sign_iou", "... IoU of the field's sign (SDF < 0) on the same points, no mesh", "{:.3f}"),
     ("correspondence", "correspondence error ↓", "{:.4f}"),
@@ -390,6 +395,7 @@ def main() -> None:
     configs = {s: quickstart_config(s, getattr(args, s)) for s in args.stages}
     threads = args.threads or int(next(iter(configs.values())).hardware.threads or torch.get_num_threads())
     torch.set_num_threads(threads)
+    torch.set_flush_denormal(bool(next(iter(configs.values())).hardware.flush_denormal))
     print(f"# stages {args.stages}, {args.minutes} min of {args.clock} clock each, {threads} threads, seeds "
           f"{args.seeds}, splits {args.splits}; overrides sdf {args.sdf} deformation {args.deformation}", flush=True)
     if args.compare_steps:

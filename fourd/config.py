@@ -180,6 +180,10 @@ class DatasetConfig:
     #: items per batch: stated by each model config (its paper batch size), not by the dataset files
     batch_size: int = 4
     num_workers: int = 0
+    #: keep every item's arrays in memory after its first read, instead of reading its file at each access (every
+    #: array of an item is read at once: 14% of a quickstart SDF step, 25% of a deformation step); the quickstart's
+    #: 192 items hold ~0.4 GB, a paper-sized DeformingThings4D cache far more than memory
+    in_memory: bool = False
     #: SDF samples drawn per item per step (random in training, fixed in val/test)
     sdf_points_per_item: int = 16_384
     #: occupancy points drawn per frame per item
@@ -225,6 +229,10 @@ class HardwareConfig:
     num_nodes: int = 1
     #: torch intra-op threads (null: torch's default)
     threads: Optional[int] = None
+    #: flush denormal floats to zero on the CPU (``torch.set_flush_denormal``). A trained SDF MLP's softplus (beta
+    #: 100) sends values below 1e-38 through the backward pass, each op on them ~100x slower: a quickstart SDF step on
+    #: trained weights took 2-3x its time at initialisation. Flushing changes no value above 1e-38.
+    flush_denormal: bool = True
 
 
 @dataclass

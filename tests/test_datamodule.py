@@ -139,3 +139,24 @@ def test_split_lists_are_honoured(compose, tmp_path, dfaust_dir, anime_dir, synt
     dm3.setup()
     subjects = [{n[:5] for n in dm3.dataset(p).names} for p in ("train", "val", "test")]
     assert all(subjects) and not (subjects[0] & subjects[2])
+
+
+def test_in_memory_items_match_the_files_and_read_each_file_once(compose, tmp_path, anime_dir, dfaust_dir,
+                                                                 synthetic_dir, monkeypatch):
+    import fourd.data.datamodule as dmod
+
+    over = overrides_for("deformingthings4d", tmp_path, anime_dir, dfaust_dir, synthetic_dir)
+    plain = FourDDataModule(compose("preprocess", over).dataset, progress=False)
+    kept = FourDDataModule(compose("preprocess", over + ["dataset.in_memory=true"]).dataset, progress=False)
+    reads = []
+    real = dmod.load_item
+    monkeypatch.setattr(dmod, "load_item", lambda path, *a, **k: reads.append(path) or real(path, *a, **k))
+    a, b = plain.dataset("val"), kept.dataset("val")  # val draws are fixed: the same item twice is the same
+    assert not a.in_memory and b.in_memory
+    for _ in range(3):
+        x, y = a[0], b[0]
+        for key in ("sdf_points", "sdf_values", "vertices", "times", "occupancy_points", "occupancy"):
+            assert torch.equal(x[key], y[key]), key
+    assert sum(p == b.path(0) for p in reads) == 3 + 1  # the plain dataset three times, the kept one once
+    full = b.get_arrays(0)
+    assert full is not b.get_arrays(0) and set(full) == set(a.get_arrays(0))

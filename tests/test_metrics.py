@@ -551,3 +551,29 @@ def test_generation_metrics_cuda_matches_cpu_kdtree():
     cpu = M.generation_metrics(a, b, device="cpu", progress=False)
     gpu = M.generation_metrics(a, b, device="cuda", progress=False)
     assert gpu == pytest.approx(cpu, rel=1e-5)
+
+
+def test_box_iou_from_meshes_against_analytic_boxes_and_uniform_points():
+    """Two overlapping boxes small in the cube: the estimate matches the analytic IoU, and agrees with
+    iou_from_mesh on many uniform cube points (the same quantity, far noisier); disjoint and empty cases."""
+    a = trimesh.creation.box(extents=(0.1, 0.1, 0.2))  # centred at 0
+    b = trimesh.creation.box(extents=(0.1, 0.1, 0.2))
+    b.apply_translation((0.05, 0.0, 0.0))  # half overlap along x
+    # intersection 0.05*0.1*0.2 = 1e-3, union 2*2e-3 - 1e-3 = 3e-3
+    got = M.box_iou_from_meshes(b.vertices, b.faces, a.vertices, a.faces, num_points=200_000,
+                                rng=np.random.default_rng(1))
+    assert got == pytest.approx(1 / 3, abs=0.01)
+    rng = np.random.default_rng(2)
+    pts = rng.uniform(-0.5, 0.5, size=(400_000, 3))
+    occ = np.all(np.abs(pts) <= [0.05, 0.05, 0.1], axis=1)
+    assert M.iou_from_mesh(b.vertices, b.faces, pts, occ) == pytest.approx(got, abs=0.03)
+    far = a.copy()
+    far.apply_translation((0.3, 0.3, 0.0))  # outside the ground truth's grown box: only the cube points see it
+    assert M.box_iou_from_meshes(far.vertices, far.faces, a.vertices, a.faces) == 0.0
+    assert M.box_iou_from_meshes(a.vertices, a.faces, a.vertices, a.faces) == 1.0
+    assert M.box_iou_from_meshes(np.zeros((0, 3)), np.zeros((0, 3), np.int64), a.vertices, a.faces) == 0.0
+    big = trimesh.creation.box(extents=(0.3, 0.3, 0.3))  # a prediction larger than the box: volume 0.027
+    assert M.box_iou_from_meshes(big.vertices, big.faces, a.vertices, a.faces, num_points=200_000) == \
+        pytest.approx(2e-3 / 0.027, abs=0.01)
+    with pytest.raises(ValueError, match="gt_vertices"):
+        M.box_iou_from_meshes(a.vertices, a.faces, np.zeros((0, 3)), a.faces)

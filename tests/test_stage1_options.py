@@ -59,5 +59,107 @@ def test_paper_deformation_config_keeps_plain_eq4(compose):
     cfg = compose("train", ["model=deformation"])
     net = cfg.model.net
     assert (net.skinning_prior, net.skinning_temperature, cfg.model.usage_weight) == ("none", 1.0, 0.0)
+    assert (net.motion_encoder, net.motion_pooling, net.part_features, net.decoder_init) == \
+        ("gru", "centers", "moments", "default")
     module = hydra.utils.instantiate(cfg.model)
     assert module.usage_weight == 0.0 and module.net.skinning_prior == "none"
+
+
+def _loop_resample(seq, frames):
+    """Naive reference: numpy's interp per (batch, channel) over evenly spaced frame positions."""
+    import numpy as np
+
+    b, t, c = seq.shape
+    out = np.zeros((b, frames, c))
+    src, dst = np.arange(t), np.linspace(0, t - 1, frames)
+    for bi in range(b):
+        for ci in range(c):
+            out[bi, :, ci] = np.interp(dst, src, seq[bi, :, ci].double().numpy())
+    return torch.as_tensor(out)
+
+
+@pytest.mark.parametrize("t,frames", [(16, 16), (9, 16), (16, 5), (1, 4), (2, 2), (7, 1)])
+def test_resample_frames_matches_interp(t, frames):
+    from fourd.nn.deformation import resample_frames
+
+    seq = torch.randn(3, t, 5, generator=torch.Generator().manual_seed(t * 31 + frames))
+    got = resample_frames(seq, frames)
+    assert got.shape == (3, frames, 5)
+    torch.testing.assert_close(got.double(), _loop_resample(seq, frames), atol=1e-5, rtol=1e-5)
+    if t == frames:
+        assert got is seq
+    with pytest.raises(ValueError, match="seq"):
+        resample_frames(seq[0], frames)
+
+
+def test_mlp_motion_encoder_reads_every_frame_and_any_frame_count():
+    """motion_encoder=mlp: m depends on every frame (a change in the middle frame changes it), accepts another T
+    than motion_frames, trains its MLP, and the paper's default stays the GRU."""
+    torch.manual_seed(0)
+    kw = dict(TINY, motion_pooling="parts", motion_planes=False)
+    net = DeformationNet(**kw, motion_encoder="mlp", motion_frames=6, motion_hidden=[32])
+    assert not hasattr(net, "gru") and DeformationNet(**TINY).gru is not None
+    g = torch.Generator().manual_seed(2)
+    v = torch.rand(2, 6, 30, 3, generator=g) - 0.5
+    rig = net.rig(v[:, 0])
+    m = net.encode(v, rig)
+    assert m.shape == (2, 4, 8)
+    moved = v.clone()
+    moved[:, 3] += 0.1
+    assert (net.encode(moved, rig) - m).abs().max() > 1e-4
+    assert net.encode(v[:, :4], rig).shape == (2, 4, 8)  # T = 4 resampled to 6
+    out = net(v, torch.linspace(0, 1, 6).expand(2, 6))
+    out["vertices"].sum().backward()
+    assert net.motion_mlp[0].weight.grad.abs().sum() > 0
+    with pytest.raises(ValueError, match="motion_encoder"):
+        DeformationNet(**TINY, motion_encoder="lstm")
+    with pytest.raises(ValueError, match="motion_frames"):
+        DeformationNet(**TINY, motion_encoder="mlp", motion_frames=0)
+
+
+class _FixedField(torch.nn.Module):
+    """Stands in for SDFNet: returns a given field at the query points."""
+
+    def __init__(self, field):
+        super().__init__()
+        self.field = field
+        self.weight = torch.nn.Parameter(torch.zeros(()))
+
+    def forward(self, v0, query):
+        return {"sdf": self.field(query) + self.weight, "latent": torch.zeros(len(query), 1)}
+
+
+def test_sign_term_value_and_what_it_pays_for():
+    """sign_weight: the term is the BCE of sigmoid(-f / T) against the inside (closed form), adds to Eq. 1 with its
+    weight, is absent at weight 0, and prices the sign on a thin part: a field that is +|d| there (an unsigned
+    distance) is almost free under L1 but costly under the sign term."""
+    from fourd.systems.sdf import SDFModule
+
+    g = torch.Generator().manual_seed(0)
+    query = torch.rand(2, 400, 3, generator=g) - 0.5
+    slab = query[..., 0].abs() - 0.01  # a slab 0.02 thick: negative inside
+
+    def batch():
+        return {"vertices": torch.zeros(2, 1, 5, 3), "sdf_points": query, "sdf_values": slab}
+
+    opt = lambda p: torch.optim.Adam(p)  # noqa: E731
+    true = SDFModule(_FixedField(lambda q: q[..., 0].abs() - 0.01), optimizer=opt, sign_weight=0.5,
+                     sign_temperature=0.005)
+    unsigned = SDFModule(_FixedField(lambda q: (q[..., 0].abs() - 0.01).abs()), optimizer=opt, sign_weight=0.5,
+                         sign_temperature=0.005)
+    parts = unsigned.losses(batch())
+    inside = (slab < 0).float()
+    logits = -(slab.abs()) / 0.005
+    logsig = torch.nn.functional.logsigmoid
+    expect = -(inside * logsig(logits) + (1 - inside) * logsig(-logits)).mean()  # log(1 - sigmoid(x)) = logsig(-x)
+    torch.testing.assert_close(parts["sign"], expect)
+    torch.testing.assert_close(parts["loss"], parts["sdf_l1"] + 0.5 * parts["sign"])
+    exact = true.losses(batch())
+    assert float(parts["sdf_l1"] - exact["sdf_l1"]) < 0.001  # L1: an unsigned field is nearly as good
+    assert float(parts["sign"] - exact["sign"]) > 0.005  # the sign term tells them apart
+    plain = SDFModule(_FixedField(lambda q: q[..., 0].abs()), optimizer=opt).losses(batch())
+    assert "sign" not in plain and torch.equal(plain["loss"], plain["sdf_l1"])
+    with pytest.raises(ValueError, match="sign_weight"):
+        SDFModule(_FixedField(lambda q: q[..., 0]), optimizer=opt, sign_weight=-1.0)
+    with pytest.raises(ValueError, match="sign_temperature"):
+        SDFModule(_FixedField(lambda q: q[..., 0]), optimizer=opt, sign_temperature=0.0)

@@ -64,3 +64,62 @@ def test_identity_split_keeps_identities_apart(bench, tmp_path):
             seen.setdefault(name.split("_")[0], set()).add(part)
     assert len(seen) == 4 and all(len(parts) == 1 for parts in seen.values()), seen
     assert sum(len(dm.dataset(p)) for p in ("train", "val", "test")) == 8
+
+
+SCREEN = Path(__file__).resolve().parents[1] / "benchmarks" / "stage1_screen.py"
+
+
+class _Items:
+    """A stand-in split: items with a sphere of radius 0.2 (mesh and SDF samples) at frame 0."""
+
+    def __init__(self, n=3):
+        import numpy as np
+        import trimesh
+
+        sphere = trimesh.creation.icosphere(subdivisions=3, radius=0.2)
+        rng = np.random.default_rng(0)
+        uniform = rng.uniform(-0.5, 0.5, size=(40, 3))
+        surface = sphere.sample(60) * 1.01
+        pts = np.concatenate([uniform, surface]).astype(np.float32)
+        self.items = [{"mesh_vertices": np.asarray(sphere.vertices, np.float32)[None].repeat(2, 0),
+                       "faces": np.asarray(sphere.faces), "vertex_indices": np.arange(50),
+                       "sdf_points": pts[None], "sdf_values": (np.linalg.norm(pts, axis=1) - 0.2)[None],
+                       "times": np.array([0.0, 1.0], np.float32)} for _ in range(n)]
+
+    def __len__(self):
+        return len(self.items)
+
+    def get_arrays(self, i):
+        return self.items[i]
+
+
+def test_screen_sdf_batches_draw_the_asked_share_of_uniform_points():
+    screen = load_script(SCREEN)
+    cfg = SimpleNamespace(dataset=SimpleNamespace(preprocess=SimpleNamespace(num_uniform=40), batch_size=2,
+                                                  sdf_points_per_item=20))
+    items = _Items()
+    batch = next(screen.sdf_batches(items, cfg, 0.25, torch.Generator().manual_seed(0)))
+    assert batch["vertices"].shape == (2, 1, 50, 3) and batch["sdf_points"].shape == (2, 20, 3)
+    uniform = torch.as_tensor(items.items[0]["sdf_points"][0, :40])
+    is_uniform = (batch["sdf_points"][..., None, :] == uniform).all(-1).any(-1)  # (2, 20)
+    assert is_uniform.sum(1).tolist() == [5, 5]
+    torch.testing.assert_close(batch["sdf_values"], batch["sdf_points"].norm(dim=-1) - 0.2)
+
+
+def test_screen_field_iou_of_the_true_field_is_one_and_of_an_empty_field_zero():
+    screen = load_script(SCREEN)
+
+    class Field(torch.nn.Module):
+        def __init__(self, radius):
+            super().__init__()
+            self.radius = radius
+
+        def encode(self, v):
+            return torch.zeros(1, 1)
+
+        def sdf_from_latent(self, latent, q):
+            return q.norm(dim=-1) - self.radius
+
+    items = _Items(2)
+    assert screen.field_iou(Field(0.2), items, [0, 1], 20_000) == pytest.approx([1.0, 1.0], abs=0.03)
+    assert screen.field_iou(Field(-1.0), items, [0], 2_000) == [0.0]

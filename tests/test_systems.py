@@ -271,3 +271,24 @@ def test_deformation_overfits_one_motion(compose):
     with torch.no_grad():
         err = module.losses(batch)[0]["correspondence"]
     assert err < 0.005, float(err)  # 0.5% of the unit cube's side
+
+
+def test_configure_torch_flushes_denormals_only_when_asked():
+    """hardware.flush_denormal: a float below 1e-38 becomes 0 after configure_torch with it on, and survives with it
+    off; threads are set when given."""
+    from omegaconf import OmegaConf
+
+    from fourd.pipeline.training import configure_torch
+
+    before = torch.get_num_threads()
+    tiny = torch.tensor([1e-39], dtype=torch.float32)
+    try:
+        configure_torch(OmegaConf.create({"threads": None, "flush_denormal": False}))
+        assert float(tiny * 1.0) > 0
+        configure_torch(OmegaConf.create({"threads": 1, "flush_denormal": True}))
+        if torch.backends.cpu.get_cpu_capability() != "DEFAULT":  # x86 with SSE3 and up: flushing is supported
+            assert float(tiny * 1.0) == 0.0
+        assert torch.get_num_threads() == 1
+    finally:
+        torch.set_flush_denormal(False)
+        torch.set_num_threads(before)

@@ -18,3 +18,4 @@ model:
     decoder_hidden: 128
 dataset:
   batch_size: 8
+  in_memory: true              # the 192 items (~0.4 GB) read once, not at every access (fourd/config.py)

@@ -9,13 +9,14 @@ model:
     latent_dim: 256            # the paper's width
     plane_combine: concat      # 1.15x the step cost of sum; see the README for what was measured
     ae_channels: [64, 128, 128]
+  sign_weight: 0.05            # the sign term (fourd/systems/sdf.py): test IoU 0.444 ± 0.007 against 0.282 ± 0.184
+                               # without, 3 seeds at 3 CPU-minutes (benchmarks/stage1_screen.py; README)
   optimizer:
     lr: 5.0e-4
   scheduler:
     step_size: 60              # halve the learning rate after 1,200 steps
 trainer:
-  max_epochs: 90               # 1,800 steps, ~8 min on 2 idle cores (0.26 s a step); the validation SDF L1 of the
-                               # 200-epoch run flattened from step 1,800 (README)
+  max_epochs: 120              # 2,400 steps, ~6 min on 2 idle cores (denormals flushed, items in memory)
 callbacks:
   sdf_meshes:
     every_n_epochs: 40

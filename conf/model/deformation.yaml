@@ -18,13 +18,18 @@ model:
     unet_base_channels: 32
     classifier_hidden: [256, 128]
     gru_layers: 1
+    motion_encoder: gru        # gru (the paper: the last hidden state over the T frames) | mlp (flattened frames)
+    motion_frames: 16          # mlp only: frames resampled evenly to this count before flattening
+    motion_hidden: [256, 256]  # mlp only: hidden widths
     decoder_layers: 9
     decoder_hidden: 512
+    decoder_init: default      # transformation MLP initialisation: default (PyTorch's) | kaiming (fourd/nn/init.py)
     skinning: lbs
     skinning_temperature: 1.0  # the skinning softmax reads logits / temperature (1: the paper)
     skinning_prior: none       # none (the paper) | kmeans: logits + a pull towards k-means clusters of the rest vertices
     kmeans_iters: 10           # Lloyd iterations of the kmeans prior
     motion_pooling: centers    # the paper: frame-t planes sampled at the rest centres; "parts": see fourd/nn/deformation.py
+    part_features: moments     # parts pooling only: moments (centroid, cross-covariance) | rigid (Kabsch motion per frame)
     motion_planes: true        # parts pooling only: false = no per-frame tri-plane encoder, part statistics alone
     time_frequencies: 0        # sin/cos pairs of t for the transformation decoder (0: t alone, the paper)
   input_key: ${task.input_key}

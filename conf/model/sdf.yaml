@@ -15,11 +15,13 @@ model:
     unet_depth: 4
     unet_base_channels: 32
     ae_channels: [128, 256, 256, 256]
+    ae_init: default           # plane auto-encoder initialisation: default (PyTorch's) | kaiming (fourd/nn/init.py)
     decoder_layers: 9
     decoder_hidden: 512
     activation: softplus
     softplus_beta: 100.0
     variational: false
+    decoder_init: default      # SDF MLP initialisation: default (PyTorch's) | kaiming (fourd/nn/init.py)
     plane_combine: sum        # how the SDF MLP reads the planes: sum (ConvONet, the paper) | concat
   input_key: ${task.input_key}
   optimizer:
@@ -34,6 +36,8 @@ model:
   clamp: null
   kl_weight: 0.0
   eikonal_weight: 0.0
+  sign_weight: 0.0             # BCE of sigmoid(-sdf / sign_temperature) vs inside (0: the paper's Eq. 1 alone)
+  sign_temperature: 0.01
 dataset:
   batch_size: 4
 trainer:

@@ -49,8 +49,10 @@ class FourDDataset(Dataset):
     """Items of one split of a preprocessed cache (see the module docstring for the keys)."""
 
     def __init__(self, items_dir, names: List[str], *, sdf_points: int, occupancy_points: int, train: bool, seed: int = 0,
-                 preprocess: Optional[PreprocessConfig] = None):
+                 preprocess: Optional[PreprocessConfig] = None, in_memory: bool = False):
         self.items_dir = Path(items_dir)
+        self.in_memory = bool(in_memory)  # keep each item's arrays after its first read (per DataLoader worker)
+        self._items: Dict[int, Dict[str, np.ndarray]] = {}
         self.preprocess = preprocess  # when given, every loaded item is checked against its shapes
         self.names = list(names)
         self.sdf_points = sdf_points
@@ -73,8 +75,15 @@ class FourDDataset(Dataset):
     def _subset(n: int, k: int, rng: np.random.Generator) -> np.ndarray:
         return rng.choice(n, size=k, replace=n < k)
 
+    def _load(self, index: int) -> Dict[str, np.ndarray]:
+        if not self.in_memory:
+            return load_item(self.path(index), check=self.preprocess)
+        if index not in self._items:
+            self._items[index] = load_item(self.path(index), check=self.preprocess)
+        return dict(self._items[index])
+
     def __getitem__(self, index: int) -> Dict[str, object]:
-        item = load_item(self.path(index), check=self.preprocess)
+        item = self._load(index)
         rng = self._rng(index)
         vi = item["vertex_indices"]
         sdf_p, sdf_v = item["sdf_points"], item["sdf_values"]  # (S, P, 3), (S, P)
@@ -102,8 +111,9 @@ class FourDDataset(Dataset):
         return MeshSequence(item["mesh_vertices"], item["faces"])
 
     def get_arrays(self, index: int) -> Dict[str, np.ndarray]:
-        """Every cached array of item ``index``, unsubsampled."""
-        return load_item(self.path(index), check=self.preprocess)
+        """Every cached array of item ``index``, unsubsampled (with ``in_memory``, the kept arrays themselves: do not
+        modify them in place)."""
+        return self._load(index)
 
 
 class LatentDataset(Dataset):
@@ -172,6 +182,7 @@ class FourDDataModule(L.LightningDataModule):
                 train=part == "train",
                 seed=self.seed,
                 preprocess=self.cfg.preprocess,
+                in_memory=self.cfg.in_memory,
             )
 
     def _setup_latents(self, root: Path) -> None:

@@ -38,7 +38,7 @@ nearest-training distances, the reference distribution of a model that generalis
 from __future__ import annotations
 
 import math
-from typing import Mapping, Optional, Sequence
+from typing import Callable, Mapping, Optional, Sequence
 
 import numpy as np
 import torch
@@ -57,6 +57,8 @@ __all__ = [
     "generation_metrics",
     "sample_sequence_points",
     "iou_from_mesh",
+    "box_iou",
+    "box_iou_from_meshes",
     "chamfer_l1",
     "correspondence_error",
     "completion_metrics",
@@ -568,6 +570,61 @@ def iou_from_mesh(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, o
     if union == 0:
         return 1.0
     return float(np.logical_and(pred, gt).sum() / union)
+
+
+def box_iou(pred_inside: Callable[[np.ndarray], np.ndarray], gt_vertices: np.ndarray, gt_faces: np.ndarray, *,
+            num_points: int = 100_000, margin: float = 0.05, bounds: tuple[float, float] = (-0.5, 0.5),
+            rng: Optional[np.random.Generator] = None) -> float:
+    """Volumetric IoU of a predicted inside (``pred_inside(points (P, 3) float64) -> (P,) bool``) and a mesh's inside
+    (generalised winding number > 0.5) within the cube ``bounds``, estimated with points concentrated where the
+    ground truth is.
+
+    The same quantity as :func:`iou_from_mesh` on points uniform in the cube, with far less variance for a shape
+    that fills a small part of the cube (a snake in a unit cube holds a few of 4,096 uniform points): half of
+    ``num_points`` are uniform in the ground truth's bounding box grown by ``margin`` (clipped to the cube), half
+    uniform in the cube, of which only those outside that box count (the ground truth is empty there). Each
+    volume is the box's volume times its inside share plus the cube's outside estimate.
+
+    Args:
+        pred_inside: the prediction's inside test (a mesh's winding number, or a field's sign).
+        gt_vertices, gt_faces: (M, 3) float, (G, 3) int ground-truth mesh.
+        num_points: points per estimate (half in the box, half in the cube).
+        margin: growth of the ground truth's bounding box on every side.
+        bounds: the cube.
+        rng: random generator (None: seeded 0).
+    Returns:
+        ``|pred & gt| / |pred | gt|``; 1.0 when both are empty.
+    """
+    rng = np.random.default_rng(0) if rng is None else rng
+    gv = np.asarray(gt_vertices, dtype=np.float64)
+    if gv.ndim != 2 or gv.shape[1] != 3 or len(gv) == 0:
+        raise ValueError(f"gt_vertices must be (M, 3) with M > 0, got {gv.shape}")
+    lo_c, hi_c = float(bounds[0]), float(bounds[1])
+    lo = np.clip(gv.min(0) - margin, lo_c, hi_c)
+    hi = np.clip(gv.max(0) + margin, lo_c, hi_c)
+    half = max(int(num_points) // 2, 1)
+    box = rng.uniform(lo, hi, size=(half, 3))
+    cube = rng.uniform(lo_c, hi_c, size=(half, 3))
+    cube = cube[~np.all((cube >= lo) & (cube <= hi), axis=1)]
+
+    def inside(p):
+        return np.zeros(0, bool) if len(p) == 0 else np.asarray(pred_inside(p), dtype=bool)
+
+    box_gt = winding_number(gv, gt_faces, box) > 0.5
+    box_pred, cube_pred = inside(box), inside(cube)
+    v_box, v_cube = float(np.prod(hi - lo)), (hi_c - lo_c) ** 3
+    inter = v_box * np.mean(box_gt & box_pred)
+    union = v_box * np.mean(box_gt | box_pred) + v_cube * cube_pred.sum() / half
+    return 1.0 if union == 0 else float(inter / union)
+
+
+def box_iou_from_meshes(pred_vertices: np.ndarray, pred_faces: np.ndarray, gt_vertices: np.ndarray,
+                        gt_faces: np.ndarray, **kwargs) -> float:
+    """:func:`box_iou` of a predicted mesh (vertices (N, 3) float, faces (F, 3) int; F = 0 is empty) against the
+    ground-truth mesh; ``kwargs`` as :func:`box_iou`."""
+    if len(pred_faces) == 0:
+        return box_iou(lambda p: np.zeros(len(p), bool), gt_vertices, gt_faces, **kwargs)
+    return box_iou(lambda p: winding_number(pred_vertices, pred_faces, p) > 0.5, gt_vertices, gt_faces, **kwargs)
 
 
 def chamfer_l1(pred_points: np.ndarray, gt_points: np.ndarray) -> float:

@@ -31,7 +31,7 @@ from torch import Tensor, nn
 from fourd.nn.shape import SDFDecoder
 from fourd.nn.triplane import TriplanePointNetEncoder, make_activation
 from fourd.ops.lbs import skin
-from fourd.ops.parts import part_motion_statistics, weighted_part_mean
+from fourd.ops.parts import part_motion_statistics, part_rigid_motion, weighted_part_mean
 from fourd.ops.triplane import sample_planes
 
 __all__ = ["DeformationNet", "Rig", "part_centers", "correspondence_loss", "kmeans_centers"]
@@ -94,6 +94,27 @@ def kmeans_logits(v0: Tensor, k: int, *, iters: int = 10) -> Tensor:
     return -d2 / (2 * scale[:, None, None])
 
 
+def resample_frames(seq: Tensor, frames: int) -> Tensor:
+    """Linear interpolation of evenly spaced frames onto ``frames`` evenly spaced frames over the same span.
+
+    Args:
+        seq: (B, T, C) float, frame 0 first and frame T-1 last.
+        frames: F.
+    Returns:
+        (B, F, C) float; ``seq`` itself when T == F; frame 0 repeated when T == 1.
+    """
+    if seq.ndim != 3:
+        raise ValueError(f"seq must have shape (B, T, C), got {tuple(seq.shape)}")
+    t = seq.shape[1]
+    if t == frames:
+        return seq
+    pos = torch.linspace(0, t - 1, frames, device=seq.device, dtype=seq.dtype)  # (F,)
+    lo = pos.floor().long().clamp(max=t - 1)
+    hi = (lo + 1).clamp(max=t - 1)
+    frac = (pos - lo.to(seq.dtype))[None, :, None]
+    return seq[:, lo] * (1 - frac) + seq[:, hi] * frac
+
+
 def part_centers(vertices: Tensor, weights: Tensor, *, eps: float = 1e-8) -> Tensor:
     """Skinning-weighted part centres, the paper's Eq. 2: ``C_k = sum_n W_{n,k} V_n / sum_n W_{n,k}``.
 
@@ -142,13 +163,23 @@ class DeformationNet(nn.Module):
         classifier_hidden: widths of the dense per-point skinning classifier's hidden layers.
         classifier_activation: its activation.
         gru_layers: stacked GRU layers in the motion encoder.
+        motion_encoder: what turns a part's per-frame features into m_k: "gru" (the paper: the GRU's last hidden
+            state) or "mlp": the features of ``motion_frames`` evenly spaced frames (linearly resampled from the T
+            given frames, which are evenly spaced in the sequence), flattened and read by an MLP with hidden widths
+            ``motion_hidden``; every frame then reaches m_k through one short path instead of T recurrent steps.
+        motion_frames, motion_hidden: the "mlp" encoder's frame count and hidden widths.
         motion_center_input: also feed the centre coordinates c_k to the GRU (besides the plane features).
         motion_pooling: "centers" (the paper) or "parts" (see the module docstring).
+        part_features: with ``motion_pooling: parts``, what the encoder reads of each part per frame: "moments" (its
+            centroid and normalised cross-covariance, `part_motion_statistics`) or "rigid" (its best rigid motion
+            from frame 0: centroid displacement and Kabsch rotation, `part_rigid_motion`; no position or shape).
         motion_planes: with ``motion_pooling: parts``, False drops the per-frame tri-plane encoder: the GRU then
             reads only the part statistics (and centres), a far cheaper encoder.
         time_frequencies: F; the decoder reads t and sin/cos((i + 1) pi t) for i < F (0: t alone, the paper).
         decoder_layers, decoder_hidden: transformation MLP (9 layers of 512), skip at the middle.
         decoder_activation: its activation.
+        decoder_init: its initialisation, "default" (PyTorch's) or "kaiming" (`fourd.nn.init`); the output layer
+            keeps ``init_scale`` either way.
         init_scale: std of the decoder's output layer weights (near-identity start).
         skinning: "lbs" (the paper) or "dqs".
         skinning_temperature: the skinning softmax reads logits / temperature (1: the paper's plain softmax; below 1
@@ -175,13 +206,18 @@ class DeformationNet(nn.Module):
         classifier_hidden: list[int] | tuple[int, ...] = (256, 128),
         classifier_activation: str = "relu",
         gru_layers: int = 1,
+        motion_encoder: str = "gru",
+        motion_frames: int = 16,
+        motion_hidden: list[int] | tuple[int, ...] = (256, 256),
         motion_center_input: bool = True,
         motion_pooling: str = "centers",
         motion_planes: bool = True,
+        part_features: str = "moments",
         time_frequencies: int = 0,
         decoder_layers: int = 9,
         decoder_hidden: int = 512,
         decoder_activation: str = "relu",
+        decoder_init: str = "default",
         init_scale: float = 1e-3,
         skinning: str = "lbs",
         skinning_temperature: float = 1.0,
@@ -204,11 +240,20 @@ class DeformationNet(nn.Module):
         self.kmeans_iters = int(kmeans_iters)
         if motion_pooling not in ("centers", "parts"):
             raise ValueError(f"motion_pooling must be 'centers' or 'parts', got {motion_pooling!r}")
+        if part_features not in ("moments", "rigid"):
+            raise ValueError(f"part_features must be 'moments' or 'rigid', got {part_features!r}")
+        self.part_features = part_features
         if time_frequencies < 0:
             raise ValueError(f"time_frequencies must be >= 0, got {time_frequencies}")
         if not motion_planes and motion_pooling != "parts":
             raise ValueError("motion_planes=False needs motion_pooling='parts' (the centres pooling reads the planes)")
+        if motion_encoder not in ("gru", "mlp"):
+            raise ValueError(f"motion_encoder must be 'gru' or 'mlp', got {motion_encoder!r}")
+        if motion_frames < 1:
+            raise ValueError(f"motion_frames must be >= 1, got {motion_frames}")
         self.motion_pooling = motion_pooling
+        self.motion_encoder_kind = motion_encoder
+        self.motion_frames = int(motion_frames)
         self.motion_planes = bool(motion_planes)
         self.time_frequencies = int(time_frequencies)
         self.num_parts = num_parts
@@ -243,7 +288,16 @@ class DeformationNet(nn.Module):
         self.motion_encoder = TriplanePointNetEncoder(**enc_kwargs) if motion_planes else None
         gru_in = ((plane_channels if motion_planes else 0) + (3 if motion_center_input else 0)
                   + (12 if motion_pooling == "parts" else 0))
-        self.gru = nn.GRU(gru_in, latent_dim, num_layers=gru_layers, batch_first=True)
+        if motion_encoder == "gru":
+            self.gru = nn.GRU(gru_in, latent_dim, num_layers=gru_layers, batch_first=True)
+        else:
+            mlp: list[nn.Module] = []
+            c = gru_in * self.motion_frames
+            for w in motion_hidden:
+                mlp += [nn.Linear(c, int(w)), make_activation(classifier_activation)]
+                c = int(w)
+            mlp.append(nn.Linear(c, latent_dim))
+            self.motion_mlp = nn.Sequential(*mlp)
         # transformation decoder g_trans
         self.transform_decoder = SDFDecoder(
             latent_dim + 1 + 2 * self.time_frequencies,
@@ -251,6 +305,7 @@ class DeformationNet(nn.Module):
             num_layers=decoder_layers,
             out_dim=7,
             activation=decoder_activation,
+            init=decoder_init,
         )
         nn.init.normal_(self.transform_decoder.out.weight, std=init_scale)
         nn.init.zeros_(self.transform_decoder.out.bias)
@@ -301,7 +356,8 @@ class DeformationNet(nn.Module):
                 weights = self.skinning_weights(points[:, 0])
             elif weights.shape != (b, n, k):
                 raise ValueError(f"weights must have shape ({b}, {n}, {k}), got {tuple(weights.shape)}")
-            feats = part_motion_statistics(points, weights)  # (B, T, K, 12)
+            stats = part_rigid_motion if self.part_features == "rigid" else part_motion_statistics
+            feats = stats(points, weights)  # (B, T, K, 12)
             if planes is not None:
                 point_feats = sample_planes(planes, points.reshape(b * t, n, 3), bounds=self.bounds,
                                             padding=self.padding).reshape(b, t, n, -1)  # (B, T, N, C)
@@ -309,6 +365,9 @@ class DeformationNet(nn.Module):
         if self.motion_center_input:
             feats = torch.cat([feats, centers[:, None].expand(b, t, k, 3)], dim=-1)
         seq = feats.permute(0, 2, 1, 3).reshape(b * k, t, -1)  # (B*K, T, C')
+        if self.motion_encoder_kind == "mlp":
+            seq = resample_frames(seq, self.motion_frames)  # (B*K, F, C')
+            return self.motion_mlp(seq.flatten(1)).reshape(b, k, self.latent_dim)
         _, hidden = self.gru(seq)  # (layers, B*K, D)
         return hidden[-1].reshape(b, k, self.latent_dim)  # (B, K, D)
 

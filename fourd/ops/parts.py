@@ -16,7 +16,7 @@ from torch import Tensor
 
 from fourd.ops.shapes import check_shape
 
-__all__ = ["weighted_part_mean", "part_motion_statistics"]
+__all__ = ["weighted_part_mean", "part_motion_statistics", "part_rigid_motion"]
 
 
 def weighted_part_mean(values: Tensor, weights: Tensor, *, eps: float = 1e-8) -> Tensor:
@@ -59,3 +59,40 @@ def part_motion_statistics(points: Tensor, weights: Tensor, *, eps: float = 1e-8
     scale = torch.diagonal(cross[:, 0], dim1=-2, dim2=-1).sum(-1).clamp_min(eps)  # (B, K) = tr H^0
     cross = cross / scale[:, None, :, None, None]
     return torch.cat([centroid, cross.reshape(b, t, -1, 9)], dim=-1)
+
+
+def part_rigid_motion(points: Tensor, weights: Tensor, *, eps: float = 1e-8) -> Tensor:
+    """Each part's best rigid motion from frame 0 to every frame (weighted Kabsch), as features.
+
+    For part k and frame t, ``R_k^t`` minimises ``sum_n W_nk |R (X_n^0 - p_k^0) - (X_n^t - p_k^t)|^2`` over
+    rotations (the polar factor of the cross-covariance, by SVD with the reflection removed), and
+    ``d_k^t = p_k^t - p_k^0`` is the centroid's displacement. Unlike `part_motion_statistics` the features say
+    nothing of where the part is or of its shape, only how it moves, so a motion seen on one body reads the same on
+    another. Computed in float32 without gradient (an SVD of a degenerate part has no stable one); the skinning
+    weights still learn through the skinning.
+
+    Args:
+        points: (B, T, N, 3) float point tracks; frame 0 is the reference.
+        weights: (B, N, K) float soft assignments of the points to K parts.
+        eps: lower bound on a part's total weight.
+    Returns:
+        (B, T, K, 12) float: ``[d_k^t (3), vec(R_k^t) (9, row-major)]``; frame 0 gives zeros and the identity.
+    """
+    sizes: dict = {}
+    check_shape("points", points, ("B", "T", "N", 3), sizes, floating=True)
+    check_shape("weights", weights, ("B", "N", "K"), sizes, floating=True)
+    with torch.no_grad():
+        x, w = points.detach().float(), weights.detach().float()
+        b, t, n, _ = x.shape
+        centroid = weighted_part_mean(x, w, eps=eps)  # (B, T, K, 3)
+        outer = (x[..., :, None] * x[:, :1, :, None, :]).reshape(b, t, n, 9)
+        second = weighted_part_mean(outer, w, eps=eps).reshape(b, t, -1, 3, 3)
+        cross = second - centroid[..., :, None] * centroid[:, :1, :, None, :]  # sum W (X^t - p^t)(X^0 - p^0)^T
+        u, _, vh = torch.linalg.svd(cross)
+        det = torch.linalg.det(u @ vh)
+        fix = torch.ones_like(cross[..., 0])  # (B, T, K, 3)
+        fix[..., 2] = torch.where(det < 0, -1.0, 1.0)
+        rot = (u * fix[..., None, :]) @ vh  # (B, T, K, 3, 3)
+        disp = centroid - centroid[:, :1]
+        out = torch.cat([disp, rot.reshape(b, t, -1, 9)], dim=-1)
+    return out.to(points.dtype)

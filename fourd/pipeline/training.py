@@ -317,6 +317,14 @@ def ddp_child_argv(argv: list, environ=os.environ) -> Optional[list]:
             "hydra.output_subdir=null", f"hydra.job.name=train_ddp_process_{rank}"]
 
 
+def configure_torch(hardware) -> None:
+    """This process's torch settings from ``hardware``: intra-op threads (``threads``, null keeps torch's) and
+    flushing denormal floats to zero on the CPU (``flush_denormal``)."""
+    if hardware.threads:
+        torch.set_num_threads(int(hardware.threads))
+    torch.set_flush_denormal(bool(hardware.get("flush_denormal", True)))
+
+
 def train(cfg: DictConfig, run_dir: Optional[Path] = None, *, callbacks=()) -> dict:
     """Train ``cfg.model`` on ``cfg.dataset``; returns ``{"run_dir", "last", "best", "metrics", "global_step",
     "optimized_metric", "optimized_metric_name"}`` (``optimized_metric``: the last value of ``cfg.optimized_metric``,
@@ -329,8 +337,7 @@ def train(cfg: DictConfig, run_dir: Optional[Path] = None, *, callbacks=()) -> d
     record_choices(cfg)
     ckpt = resolve_checkpoint(cfg.ckpt_path, cfg, run_dir)
     resumed = read_resume_checkpoint(ckpt, cfg) if ckpt is not None else None
-    if cfg.hardware.threads:
-        torch.set_num_threads(int(cfg.hardware.threads))
+    configure_torch(cfg.hardware)
     L.seed_everything(cfg.seed, workers=True)
     module = build_module(cfg, resumed, ckpt or "")
     if resumed is not None:

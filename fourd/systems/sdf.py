@@ -6,6 +6,7 @@ from __future__ import annotations
 from typing import Callable, Dict, Optional
 
 import torch
+import torch.nn.functional as F
 
 from fourd.nn.shape import SDFNet
 from fourd.systems.base import BaseModule
@@ -18,6 +19,12 @@ class SDFModule(BaseModule):
         clamp: clamp ground-truth and predicted SDF to [-clamp, clamp] in the L1 loss (DeepSDF); null = no clamp.
         kl_weight: weight of the KL term when ``net.variational``.
         eikonal_weight: weight of the eikonal term ``(|grad f| - 1)^2`` on the query points (0 = off, the paper).
+        sign_weight: weight of a sign term, the binary cross-entropy of ``sigmoid(-f / sign_temperature)`` against
+            the ground truth's inside (``sdf < 0``) at the query points (0 = off, the paper's Eq. 1 alone). The L1
+            loss alone barely tells inside from outside on a thin part: every point of a limb 0.02 across is within
+            0.01 of its surface, so a field that is about +0 there (an unsigned distance) costs little, and the
+            part never encloses a volume. The sign term pays for the sign itself, whatever the distance.
+        sign_temperature: the distance over which that sigmoid goes from 0.27 to 0.73 (a scale of the SDF).
         input_key: batch key whose frame 0 the shape encoder reads ("vertices", or "input_points" for completion).
     """
 
@@ -25,12 +32,18 @@ class SDFModule(BaseModule):
 
     def __init__(self, net: SDFNet, *, optimizer: Callable, scheduler: Optional[Callable] = None,
                  clamp: Optional[float] = None, kl_weight: float = 0.0, eikonal_weight: float = 0.0,
-                 input_key: str = "vertices"):
+                 sign_weight: float = 0.0, sign_temperature: float = 0.01, input_key: str = "vertices"):
         super().__init__(optimizer=optimizer, scheduler=scheduler)
         self.net = net
         self.clamp = clamp
         self.kl_weight = kl_weight
         self.eikonal_weight = eikonal_weight
+        if sign_weight < 0:
+            raise ValueError(f"model.sign_weight must be >= 0, got {sign_weight}")
+        if not sign_temperature > 0:
+            raise ValueError(f"model.sign_temperature must be > 0, got {sign_temperature}")
+        self.sign_weight = float(sign_weight)
+        self.sign_temperature = float(sign_temperature)
         if input_key not in ("vertices", "input_points"):
             raise ValueError(f"model.input_key must be 'vertices' or 'input_points', got {input_key!r}")
         self.input_key = input_key
@@ -45,10 +58,21 @@ class SDFModule(BaseModule):
             query = query.clone().requires_grad_(True)
         out = self.net(v0, query)
         pred = out["sdf"]
+        parts = {}
+        if self.sign_weight > 0:
+            inside = target < 0
+            logits = -pred.float() / self.sign_temperature
+            # an outside point far outside has a logit of -100 and a gradient of ~1e-44: a denormal float, which
+            # would flow back through the whole network and slow every op of the backward pass ~2.5-fold on a CPU.
+            # Below -30 its gradient (< 1e-13 / T) is dropped; an inside point keeps its full gradient.
+            logits = torch.where(inside, logits, logits.clamp(min=-30.0))
+            parts["sign"] = F.binary_cross_entropy_with_logits(logits, inside.float())
         if self.clamp is not None:
             pred, target = pred.clamp(-self.clamp, self.clamp), target.clamp(-self.clamp, self.clamp)
-        parts = {"sdf_l1": (pred - target).abs().mean()}
+        parts["sdf_l1"] = (pred - target).abs().mean()
         loss = parts["sdf_l1"]
+        if "sign" in parts:
+            loss = loss + self.sign_weight * parts["sign"]
         if "kl" in out and self.kl_weight > 0:
             parts["kl"] = out["kl"]
             loss = loss + self.kl_weight * out["kl"]

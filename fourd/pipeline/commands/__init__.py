@@ -10,7 +10,7 @@ from typing import Optional
 import torch
 from omegaconf import DictConfig
 
-from fourd.pipeline.training import run_directory
+from fourd.pipeline.training import configure_torch, run_directory
 
 
 def command_device(cfg: DictConfig) -> str:
@@ -38,8 +38,7 @@ def run_command(cfg: DictConfig, run_dir: Optional[Path] = None) -> dict:
         raise ValueError(f"command={name!r}: no such command (fourd/pipeline/commands/{name}.py)") from exc
     run_dir = Path(run_dir) if run_dir is not None else run_directory(cfg)
     run_dir.mkdir(parents=True, exist_ok=True)
-    if cfg.hardware.threads:
-        torch.set_num_threads(int(cfg.hardware.threads))
+    configure_torch(cfg.hardware)
     torch.manual_seed(cfg.seed)
     result = module.run(cfg, run_dir)
     (run_dir / "summary.json").write_text(json.dumps(result, indent=1, default=str))
