@@ -107,7 +107,7 @@ def main() -> None:
     ap.add_argument("--uniform-frac", type=float, default=None, help="sdf: share of SDF points from the uniform samples")
     ap.add_argument("--iou-points", type=int, default=60_000)
     ap.add_argument("--json", type=Path, default=None)
-    args = ap.parse_args()
+    args = ap.parse_intermixed_args()  # Hydra overrides may come before or after the options
     logging.getLogger("lightning").setLevel(logging.ERROR)
     torch.set_num_threads(args.threads)
     cfg = quickstart_config(args.stage, [*args.overrides, f"seed={args.seed}"])
