@@ -281,9 +281,9 @@ def test_configure_torch_flushes_denormals_only_when_asked():
     from fourd.pipeline.training import configure_torch
 
     before = torch.get_num_threads()
-    tiny = torch.tensor([1e-39], dtype=torch.float32)
     try:
         configure_torch(OmegaConf.create({"threads": None, "flush_denormal": False}))
+        tiny = torch.tensor([1e-39], dtype=torch.float32)  # made with flushing off (earlier tests may have set it)
         assert float(tiny * 1.0) > 0
         configure_torch(OmegaConf.create({"threads": 1, "flush_denormal": True}))
         if torch.backends.cpu.get_cpu_capability() != "DEFAULT":  # x86 with SSE3 and up: flushing is supported
