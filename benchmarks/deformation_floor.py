@@ -40,7 +40,7 @@ from stage1_quality import datamodule, pick_items, quickstart_config  # noqa: E4
 
 from fourd.eval.metrics import correspondence_error  # noqa: E402
 from fourd.ops.lbs import skin  # noqa: E402
-from fourd.ops.parts import part_rigid_motion  # noqa: E402
+from fourd.ops.parts import nearest_rotation, part_rigid_motion  # noqa: E402
 from fourd.ops.rotations import matrix_to_quaternion  # noqa: E402
 from fourd.systems.deformation import DeformationModule  # noqa: E402
 
@@ -57,10 +57,7 @@ def skin_features(v0: torch.Tensor, rig, feats: torch.Tensor, frames: int) -> np
     """Skin v0 (M, 3) with per-part features (K, T * 12) = [displacement, rotation matrix] per frame."""
     k = feats.shape[0]
     f = feats.reshape(k, frames, 12).permute(1, 0, 2).float()  # (T, K, 12)
-    u, _, vh = torch.linalg.svd(f[..., 3:].reshape(frames, k, 3, 3))  # the nearest rotation of a compressed one
-    rot = u @ vh
-    rot = torch.where(torch.linalg.det(rot)[..., None, None] < 0, u @ torch.diag_embed(
-        torch.tensor([1.0, 1.0, -1.0]).expand(frames, k, 3)) @ vh, rot)
+    rot = nearest_rotation(f[..., 3:].reshape(frames, k, 3, 3))  # a compressed matrix is no longer a rotation
     transforms = torch.cat([rig.centers[0][None] + f[..., :3], matrix_to_quaternion(rot)], dim=-1)[None]
     return skin(v0[None], rig.weights, rig.centers, transforms)[0].numpy()
 

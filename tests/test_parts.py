@@ -141,3 +141,13 @@ def test_rigid_motion_features_recover_each_parts_motion_anywhere():
     planar[0, :, :, :2] = torch.rand(6, 2, generator=g)
     r = part_rigid_motion(planar, torch.ones(1, 6, 1))[0, 1, 0, 3:].reshape(3, 3)
     assert torch.linalg.det(r) == pytest.approx(1.0, abs=1e-4)
+
+
+def test_nearest_rotation_of_a_scaled_rotation_and_of_a_reflection():
+    from fourd.ops.parts import nearest_rotation
+
+    r = quaternion_to_matrix(axis_angle_to_quaternion(torch.tensor([[0.3, -1.2, 0.7]])))[0]
+    torch.testing.assert_close(nearest_rotation(2.5 * r), r, atol=1e-5, rtol=0)
+    flipped = nearest_rotation(torch.diag(torch.tensor([1.0, 2.0, -3.0])))
+    assert torch.linalg.det(flipped) == pytest.approx(1.0, abs=1e-5)
+    torch.testing.assert_close(flipped @ flipped.T, torch.eye(3), atol=1e-5, rtol=0)

@@ -94,6 +94,17 @@ def kmeans_logits(v0: Tensor, k: int, *, iters: int = 10) -> Tensor:
     return -d2 / (2 * scale[:, None, None])
 
 
+def _mlp(in_dim: int, hidden, out_dim: int, activation: str) -> nn.Sequential:
+    """Linear layers of widths ``hidden`` with ``activation`` after each, then a linear layer to ``out_dim``."""
+    layers: list[nn.Module] = []
+    c = in_dim
+    for w in hidden:
+        layers += [nn.Linear(c, int(w)), make_activation(activation)]
+        c = int(w)
+    layers.append(nn.Linear(c, out_dim))
+    return nn.Sequential(*layers)
+
+
 def resample_frames(seq: Tensor, frames: int) -> Tensor:
     """Linear interpolation of evenly spaced frames onto ``frames`` evenly spaced frames over the same span.
 
@@ -277,13 +288,7 @@ class DeformationNet(nn.Module):
         )
         # skinning predictor g_skin
         self.skin_encoder = TriplanePointNetEncoder(**enc_kwargs)
-        layers: list[nn.Module] = []
-        c = 3 + plane_channels
-        for w in classifier_hidden:
-            layers += [nn.Linear(c, int(w)), make_activation(classifier_activation)]
-            c = int(w)
-        layers.append(nn.Linear(c, num_parts))
-        self.classifier = nn.Sequential(*layers)
+        self.classifier = _mlp(3 + plane_channels, classifier_hidden, num_parts, classifier_activation)
         # motion encoder g_m
         self.motion_encoder = TriplanePointNetEncoder(**enc_kwargs) if motion_planes else None
         gru_in = ((plane_channels if motion_planes else 0) + (3 if motion_center_input else 0)
@@ -291,13 +296,7 @@ class DeformationNet(nn.Module):
         if motion_encoder == "gru":
             self.gru = nn.GRU(gru_in, latent_dim, num_layers=gru_layers, batch_first=True)
         else:
-            mlp: list[nn.Module] = []
-            c = gru_in * self.motion_frames
-            for w in motion_hidden:
-                mlp += [nn.Linear(c, int(w)), make_activation(classifier_activation)]
-                c = int(w)
-            mlp.append(nn.Linear(c, latent_dim))
-            self.motion_mlp = nn.Sequential(*mlp)
+            self.motion_mlp = _mlp(gru_in * self.motion_frames, motion_hidden, latent_dim, classifier_activation)
         # transformation decoder g_trans
         self.transform_decoder = SDFDecoder(
             latent_dim + 1 + 2 * self.time_frequencies,

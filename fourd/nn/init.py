@@ -16,7 +16,7 @@ from typing import Iterable
 import torch
 from torch import nn
 
-__all__ = ["INITS", "fan_in", "kaiming_init_"]
+__all__ = ["INITS", "check_init", "fan_in", "kaiming_init_"]
 
 INITS = ("default", "kaiming")
 
@@ -45,6 +45,7 @@ def kaiming_init_(layers: Iterable[nn.Module], *, linear: Iterable[nn.Module] = 
 
 
 def check_init(init: str) -> str:
+    """``init`` itself, or a ValueError naming the choices."""
     if init not in INITS:
         raise ValueError(f"init must be one of {INITS}, got {init!r}")
     return init

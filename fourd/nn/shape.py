@@ -88,11 +88,8 @@ class PlaneAutoEncoder(nn.Module):
         self.conv_decoder = nn.Sequential(*dec)
         self._bottleneck_channels = channels[-1]
         if init == "kaiming":
-            self._kaiming_init()
-
-    def _kaiming_init(self) -> None:
-        layers = [m for m in self.modules() if isinstance(m, (nn.Conv2d, nn.ConvTranspose2d, nn.Linear))]
-        kaiming_init_(layers, linear=[self.to_latent, self.conv_decoder[-1]])  # no activation follows these two
+            layers = [m for m in self.modules() if isinstance(m, (nn.Conv2d, nn.ConvTranspose2d, nn.Linear))]
+            kaiming_init_(layers, linear=[self.to_latent, self.conv_decoder[-1]])  # no activation follows these two
 
     def encode(self, planes: dict[str, Tensor]) -> Tensor:
         """planes {"xy","xz","yz"}: (B, C, R, R) -> (B, D), or (B, 2D) = [mean | logvar] if variational."""

@@ -16,7 +16,7 @@ from torch import Tensor
 
 from fourd.ops.shapes import check_shape
 
-__all__ = ["weighted_part_mean", "part_motion_statistics", "part_rigid_motion"]
+__all__ = ["weighted_part_mean", "part_motion_statistics", "part_rigid_motion", "nearest_rotation"]
 
 
 def weighted_part_mean(values: Tensor, weights: Tensor, *, eps: float = 1e-8) -> Tensor:
@@ -36,6 +36,27 @@ def weighted_part_mean(values: Tensor, weights: Tensor, *, eps: float = 1e-8) ->
     return torch.einsum("bnk,btnc->btkc", weights, values) / mass[:, None, :, None]
 
 
+def _centroid_and_cross(points: Tensor, weights: Tensor, eps: float) -> tuple[Tensor, Tensor]:
+    """Weighted centroids p_k^t (B, T, K, 3) and cross-covariances sum_n W (X^t - p^t)(X^0 - p^0)^T / mass
+    (B, T, K, 3, 3) of checked points (B, T, N, 3) and weights (B, N, K)."""
+    b, t, n, _ = points.shape
+    centroid = weighted_part_mean(points, weights, eps=eps)  # (B, T, K, 3)
+    # the weighted mean of X^t (X^0)^T minus p^t (p^0)^T
+    outer = (points[..., :, None] * points[:, :1, :, None, :]).reshape(b, t, n, 9)  # (B, T, N, 9)
+    second = weighted_part_mean(outer, weights, eps=eps).reshape(b, t, -1, 3, 3)  # (B, T, K, 3, 3)
+    return centroid, second - centroid[..., :, None] * centroid[:, :1, :, None, :]
+
+
+def nearest_rotation(matrix: Tensor) -> Tensor:
+    """The rotation nearest to each 3x3 matrix (..., 3, 3) in the Frobenius norm: ``U diag(1, 1, det) V^T`` from its
+    SVD ``U S V^T``, with the reflection removed (for a cross-covariance ``sum b a^T``, the R that best maps the a's
+    onto the b's: Kabsch)."""
+    u, _, vh = torch.linalg.svd(matrix)
+    fix = torch.ones_like(matrix[..., 0])  # (..., 3)
+    fix[..., 2] = torch.where(torch.linalg.det(u @ vh) < 0, -1.0, 1.0)
+    return (u * fix[..., None, :]) @ vh
+
+
 def part_motion_statistics(points: Tensor, weights: Tensor, *, eps: float = 1e-8) -> Tensor:
     """Centroid and normalised cross-covariance of every part in every frame (see the module docstring).
 
@@ -49,13 +70,8 @@ def part_motion_statistics(points: Tensor, weights: Tensor, *, eps: float = 1e-8
     sizes: dict = {}
     check_shape("points", points, ("B", "T", "N", 3), sizes, floating=True)
     check_shape("weights", weights, ("B", "N", "K"), sizes, floating=True)
-    b, t, n, _ = points.shape
-    centroid = weighted_part_mean(points, weights, eps=eps)  # (B, T, K, 3)
-    rest = points[:, 0]  # (B, N, 3)
-    # sum_n W (X^t - p^t)(X^0 - p^0)^T / mass = weighted mean of X^t (X^0)^T - p^t (p^0)^T
-    outer = (points[..., :, None] * rest[:, None, :, None, :]).reshape(b, t, n, 9)  # (B, T, N, 9)
-    second = weighted_part_mean(outer, weights, eps=eps).reshape(b, t, -1, 3, 3)  # (B, T, K, 3, 3)
-    cross = second - centroid[..., :, None] * centroid[:, :1, :, None, :]  # (B, T, K, 3, 3)
+    b, t = points.shape[:2]
+    centroid, cross = _centroid_and_cross(points, weights, eps)
     scale = torch.diagonal(cross[:, 0], dim1=-2, dim2=-1).sum(-1).clamp_min(eps)  # (B, K) = tr H^0
     cross = cross / scale[:, None, :, None, None]
     return torch.cat([centroid, cross.reshape(b, t, -1, 9)], dim=-1)
@@ -82,17 +98,8 @@ def part_rigid_motion(points: Tensor, weights: Tensor, *, eps: float = 1e-8) -> 
     check_shape("points", points, ("B", "T", "N", 3), sizes, floating=True)
     check_shape("weights", weights, ("B", "N", "K"), sizes, floating=True)
     with torch.no_grad():
-        x, w = points.detach().float(), weights.detach().float()
-        b, t, n, _ = x.shape
-        centroid = weighted_part_mean(x, w, eps=eps)  # (B, T, K, 3)
-        outer = (x[..., :, None] * x[:, :1, :, None, :]).reshape(b, t, n, 9)
-        second = weighted_part_mean(outer, w, eps=eps).reshape(b, t, -1, 3, 3)
-        cross = second - centroid[..., :, None] * centroid[:, :1, :, None, :]  # sum W (X^t - p^t)(X^0 - p^0)^T
-        u, _, vh = torch.linalg.svd(cross)
-        det = torch.linalg.det(u @ vh)
-        fix = torch.ones_like(cross[..., 0])  # (B, T, K, 3)
-        fix[..., 2] = torch.where(det < 0, -1.0, 1.0)
-        rot = (u * fix[..., None, :]) @ vh  # (B, T, K, 3, 3)
-        disp = centroid - centroid[:, :1]
-        out = torch.cat([disp, rot.reshape(b, t, -1, 9)], dim=-1)
+        b, t = points.shape[:2]
+        centroid, cross = _centroid_and_cross(points.float(), weights.float(), eps)
+        rot = nearest_rotation(cross)  # (B, T, K, 3, 3)
+        out = torch.cat([centroid - centroid[:, :1], rot.reshape(b, t, -1, 9)], dim=-1)
     return out.to(points.dtype)
