@@ -60,13 +60,9 @@ class SDFModule(BaseModule):
         pred = out["sdf"]
         parts = {}
         if self.sign_weight > 0:
-            inside = target < 0
-            logits = -pred.float() / self.sign_temperature
-            # an outside point far outside has a logit of -100 and a gradient of ~1e-44: a denormal float, which
-            # would flow back through the whole network and slow every op of the backward pass ~2.5-fold on a CPU.
-            # Below -30 its gradient (< 1e-13 / T) is dropped; an inside point keeps its full gradient.
-            logits = torch.where(inside, logits, logits.clamp(min=-30.0))
-            parts["sign"] = F.binary_cross_entropy_with_logits(logits, inside.float())
+            # far outside points give gradients below 1e-38 (denormals): hardware.flush_denormal keeps them cheap
+            parts["sign"] = F.binary_cross_entropy_with_logits(-pred.float() / self.sign_temperature,
+                                                               (target < 0).float())
         if self.clamp is not None:
             pred, target = pred.clamp(-self.clamp, self.clamp), target.clamp(-self.clamp, self.clamp)
         parts["sdf_l1"] = (pred - target).abs().mean()
