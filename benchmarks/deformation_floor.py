@@ -1,6 +1,7 @@
 """Where a trained deformation representation's error comes from: the rig, or the motion code.
 
-For a deformation checkpoint (a quickstart run's ``deformation/checkpoints/best-*.ckpt``), on ``--items`` items
+For a deformation checkpoint (a quickstart run's ``deformation/checkpoints/best-*.ckpt``, or the file
+``stage1_screen.py deformation --save`` writes), on ``--items`` items
 of the cached test split (spread over every body plan), prints the mean correspondence error of the ground-truth
 frame-0 mesh moved four ways:
 
@@ -62,6 +63,17 @@ def skin_features(v0: torch.Tensor, rig, feats: torch.Tensor, frames: int) -> np
     return skin(v0[None], rig.weights, rig.centers, transforms)[0].numpy()
 
 
+def load_net(path: Path):
+    """The deformation net of a Lightning checkpoint or of a ``stage1_screen.py --save`` file, in eval mode."""
+    blob = torch.load(path, map_location="cpu", weights_only=True)
+    if "config" in blob and "state_dict" in blob:  # stage1_screen.py --save
+        import hydra
+        module = hydra.utils.instantiate(blob["config"])
+        module.load_state_dict(blob["state_dict"])
+        return module.net.eval()
+    return DeformationModule.load_from_checkpoint(path).net.eval()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("checkpoint", type=Path, help="a deformation checkpoint")
@@ -70,7 +82,7 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
-    net = DeformationModule.load_from_checkpoint(args.checkpoint).net.eval()
+    net = load_net(args.checkpoint)
     dm = datamodule(quickstart_config("deformation", []), "sequence", 0)
     with torch.inference_mode():
         train = dm.dataset("train")

@@ -13,7 +13,7 @@ Measured on ``--items`` items spread over every body plan of the training and th
   estimated with `fourd.eval.metrics.box_iou` (points concentrated around the ground truth: a snake holds a few of
   the cube's uniform points);
 * ``deformation``: ``stage1_quality.evaluate_deformation`` on the test items (correspondence error, holding
-  still, in-place ratio, parts in use).
+  still, in-place ratio, parts in use), and the correspondence error on the training items.
 
 One JSON line per run; ``--json`` appends it to a file.
 
@@ -107,6 +107,8 @@ def main() -> None:
     ap.add_argument("--uniform-frac", type=float, default=None, help="sdf: share of SDF points from the uniform samples")
     ap.add_argument("--iou-points", type=int, default=60_000)
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--save", type=Path, default=None,
+                    help="write the trained module's config and state dict here (torch.save) for a closer look")
     args = ap.parse_intermixed_args()  # Hydra overrides may come before or after the options
     logging.getLogger("lightning").setLevel(logging.ERROR)
     torch.set_num_threads(args.threads)
@@ -139,6 +141,10 @@ def main() -> None:
         if sched is not None and steps % args.epoch_steps == 0:
             sched.step()
     module.eval()
+    if args.save is not None:
+        from omegaconf import OmegaConf
+        torch.save({"config": OmegaConf.to_container(cfg.model, resolve=True), "state_dict": module.state_dict()},
+                   args.save)
     row = {"stage": args.stage, "overrides": args.overrides, "seed": args.seed, "split": args.split, "bf16": args.bf16,
            "uniform_frac": args.uniform_frac, "minutes": args.minutes, "steps": steps}
     test = dm.dataset("test")
@@ -149,7 +155,9 @@ def main() -> None:
             row[f"{part}_iou_items"] = [round(x, 3) for x in ious]
     else:
         with torch.inference_mode():
+            fit = evaluate_deformation(module.net, train, pick_items(train, args.items, "spread"), 0.15)
             r = evaluate_deformation(module.net, test, pick_items(test, args.items, "spread"), 0.15)
+        row["train_correspondence"] = round(fit["correspondence"], 5)
         row.update({k: (round(v, 5) if isinstance(v, float) else v) for k, v in r.items() if k != "deformation_items"})
     print(json.dumps(row), flush=True)
     if args.json is not None:

@@ -25,8 +25,8 @@ def test_quickstart_stages_compose(compose, stage):
     if stage in ("sdf", "deformation"):
         net = hydra.utils.instantiate(train_cfg.model.net)
         if stage == "deformation":
-            assert net.motion_pooling == "parts" and net.motion_encoder is None and net.time_frequencies == 4
-            assert net.skinning_prior == "kmeans"
+            assert net.motion_code == "rigid_keyframes" and net.latent_dim == 6 * net.keyframes == 96
+            assert net.motion_encoder is None and net.skinning_prior == "none"
 
 
 def test_quickstart_retarget_names_are_checked():

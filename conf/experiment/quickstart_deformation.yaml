@@ -8,11 +8,11 @@ defaults:
 model:
   net:
     num_parts: 16
-    latent_dim: 32
-    motion_pooling: parts      # follow each part through the vertex correspondences (fourd/nn/deformation.py)
-    motion_planes: false       # part statistics alone: 5x cheaper steps, no worse at this budget
-    time_frequencies: 4
-    skinning_prior: kmeans     # 15 of 16 parts in use, where the plain softmax used 5 (bird: 1); README, stage-1 fidelity
+    motion_code: rigid_keyframes  # each part's Kabsch motion at 16 keyframes: correspondence 0.011 against the learned
+    keyframes: 16                 # code's 0.056 (3 seeds, README "The closed-form motion code"); only the rig learns
+    latent_dim: 96                # 6 * keyframes
+    skinning_prior: none          # the k-means prior clusters whichever point set it is given, so a subsample and its
+                                  # full mesh get different parts: the code of one then moves the wrong parts of the other
   optimizer:
     lr: 5.0e-4
   scheduler:

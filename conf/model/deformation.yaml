@@ -8,6 +8,8 @@ model:
     _target_: fourd.nn.deformation.DeformationNet
     num_parts: 40
     latent_dim: 64
+    motion_code: learned       # learned (the paper: g_m, g_trans) | rigid_keyframes (closed form: each part's Kabsch motion at keyframes; latent_dim = 6 * keyframes)
+    keyframes: 16              # rigid_keyframes only: keyframe count
     plane_channels: 128
     plane_resolution: 64
     encoder_hidden: 128
@@ -43,6 +45,7 @@ model:
     step_size: 125
     gamma: 0.5
   norm_order: 2
+  part_rigid_weight: 0.0       # weight of each part's own unblended rigid-fit error (fourd/ops/lbs.py part_rigid_residual; 0: the paper)
   usage_weight: 0.0            # weight of log K - H(mean part usage), pulls weight onto unused parts (0: the paper's Eq. 4)
 dataset:
   batch_size: 4

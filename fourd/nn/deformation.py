@@ -15,6 +15,13 @@ Three modules:
 * transformation decoder ``g_trans``: MLP on concat(m_k, gamma(t)) -> 7-vector per part and time, with
   gamma(t) = t (the paper) or t with ``time_frequencies`` F pairs sin/cos((i + 1) pi t).
 
+``motion_code: rigid_keyframes`` replaces the learned g_m and g_trans by their closed forms: m_k is part k's best
+rigid motion (weighted Kabsch, `fourd.ops.parts.part_rigid_motion`) at ``keyframes`` evenly spaced times,
+written as the centroid's displacement and the rotation vector (6 numbers per keyframe), and the transform at t
+interpolates the keyframes linearly (`keyframe_weights`). Only the skinning predictor learns; the code then
+carries every part's motion as exactly as the rig allows, on any body and any motion, where the learned code
+carries what its training motions taught it.
+
 Vertices then move by skinning (Eq. 3): ``V^t_n = sum_k W_{n,k} (R(q_k^t)(V^0_n - c_k) + t_k^t)``.
 The decoder predicts the translation as ``c_k + delta`` and the quaternion as ``(1, 0, 0, 0) + dq``, both
 with near-zero initial residuals, so an untrained network starts at the identity motion.
@@ -32,9 +39,10 @@ from fourd.nn.shape import SDFDecoder
 from fourd.nn.triplane import TriplanePointNetEncoder, make_activation
 from fourd.ops.lbs import skin
 from fourd.ops.parts import part_motion_statistics, part_rigid_motion, weighted_part_mean
+from fourd.ops.rotations import axis_angle_to_quaternion, matrix_to_quaternion, quaternion_to_axis_angle
 from fourd.ops.triplane import sample_planes
 
-__all__ = ["DeformationNet", "Rig", "part_centers", "correspondence_loss", "kmeans_centers"]
+__all__ = ["DeformationNet", "Rig", "part_centers", "correspondence_loss", "kmeans_centers", "keyframe_weights"]
 
 
 class Rig(NamedTuple):
@@ -126,6 +134,27 @@ def resample_frames(seq: Tensor, frames: int) -> Tensor:
     return seq[:, lo] * (1 - frac) + seq[:, hi] * frac
 
 
+def keyframe_weights(times: Tensor, keyframes: int) -> Tensor:
+    """Linear-interpolation weights of ``keyframes`` evenly spaced keyframes on [0, 1] at the given times.
+
+    Keyframe j sits at j / (F - 1); a time between keyframes j and j + 1 weighs them by its distance to each, a time
+    outside [0, 1] takes the nearest end keyframe, and F = 1 gives every time that keyframe.
+
+    Args:
+        times: (...,) float.
+        keyframes: F >= 1.
+    Returns:
+        (..., F) float; each row sums to 1 and holds at most two non-zeros.
+    """
+    if keyframes < 1:
+        raise ValueError(f"keyframes must be >= 1, got {keyframes}")
+    if keyframes == 1:
+        return torch.ones(*times.shape, 1, device=times.device, dtype=times.dtype)
+    pos = times.clamp(0, 1)[..., None] * (keyframes - 1)  # (..., 1)
+    knots = torch.arange(keyframes, device=times.device, dtype=times.dtype)
+    return (1 - (pos - knots).abs()).clamp_min(0)
+
+
 def part_centers(vertices: Tensor, weights: Tensor, *, eps: float = 1e-8) -> Tensor:
     """Skinning-weighted part centres, the paper's Eq. 2: ``C_k = sum_n W_{n,k} V_n / sum_n W_{n,k}``.
 
@@ -168,6 +197,12 @@ class DeformationNet(nn.Module):
     Args:
         num_parts: K (paper 40).
         latent_dim: D, motion feature width per part (paper 64); the stage-2 motion latent is K * D.
+        motion_code: "learned" (the paper: the motion encoder g_m and the transformation decoder g_trans) or
+            "rigid_keyframes": their closed forms (module docstring), D = 6 * ``keyframes``; the motion encoder and
+            decoder settings are then unused and no such modules are built.
+        keyframes: ``rigid_keyframes`` only: F, the keyframe count. The tracks given to `encode` are taken as evenly
+            spaced over [0, 1] and resampled linearly to F frames (the data's frame count makes every frame a
+            keyframe).
         plane_channels, plane_resolution: tri-plane width C (128) and resolution R (64), both encoders.
         encoder_hidden, encoder_blocks, encoder_unet, unet_depth, unet_base_channels, encoder_reduce:
             ``TriplanePointNetEncoder`` settings, shared by the skinning and motion encoders.
@@ -197,7 +232,12 @@ class DeformationNet(nn.Module):
             sharper parts).
         skinning_prior: "none" (the paper) or "kmeans": the classifier's logits are added to `kmeans_logits` of the
             rest vertices, so every one of the K parts starts as a spatial cluster of the shape and the network
-            learns where the parts' borders move.
+            learns where the parts' borders move. The clusters are those of whichever point set is given, so the
+            rig of a vertex subsample and the rig of its full mesh can number their parts differently: a motion code
+            encoded on one then moves the wrong parts of the other (measured on the quickstart with the closed-form
+            code: centres of one part index up to 0.65 apart, correspondence error 0.024 encoding a 512-vertex
+            subsample against 0.0056 encoding the full mesh). Use it only where a rig is encoded and animated on the
+            same points.
         kmeans_iters: Lloyd iterations of that prior.
         bounds, padding: coordinate normalisation of the planes.
     """
@@ -206,6 +246,8 @@ class DeformationNet(nn.Module):
         self,
         num_parts: int = 40,
         latent_dim: int = 64,
+        motion_code: str = "learned",
+        keyframes: int = 16,
         plane_channels: int = 128,
         plane_resolution: int = 64,
         encoder_hidden: int = 128,
@@ -238,6 +280,15 @@ class DeformationNet(nn.Module):
         padding: float = 0.1,
     ):
         super().__init__()
+        if motion_code not in ("learned", "rigid_keyframes"):
+            raise ValueError(f"motion_code must be 'learned' or 'rigid_keyframes', got {motion_code!r}")
+        if keyframes < 1:
+            raise ValueError(f"keyframes must be >= 1, got {keyframes}")
+        if motion_code == "rigid_keyframes" and latent_dim != 6 * keyframes:
+            raise ValueError(f"motion_code 'rigid_keyframes' needs latent_dim = 6 * keyframes = {6 * keyframes} "
+                             f"(displacement and rotation vector per keyframe), got latent_dim = {latent_dim}")
+        self.motion_code = motion_code
+        self.keyframes = int(keyframes)
         if skinning not in ("lbs", "dqs"):
             raise ValueError(f"skinning must be 'lbs' or 'dqs', got {skinning!r}")
         if not skinning_temperature > 0:
@@ -289,6 +340,9 @@ class DeformationNet(nn.Module):
         # skinning predictor g_skin
         self.skin_encoder = TriplanePointNetEncoder(**enc_kwargs)
         self.classifier = _mlp(3 + plane_channels, classifier_hidden, num_parts, classifier_activation)
+        if motion_code == "rigid_keyframes":  # g_m and g_trans in closed form: nothing more to build
+            self.motion_encoder = None
+            return
         # motion encoder g_m
         self.motion_encoder = TriplanePointNetEncoder(**enc_kwargs) if motion_planes else None
         gru_in = ((plane_channels if motion_planes else 0) + (3 if motion_center_input else 0)
@@ -345,6 +399,8 @@ class DeformationNet(nn.Module):
         if centers.ndim != 3 or centers.shape != (b, self.num_parts, 3):
             raise ValueError(f"centers must have shape ({b}, {self.num_parts}, 3), got {tuple(centers.shape)}")
         k = self.num_parts
+        if self.motion_code == "rigid_keyframes":
+            return self._rigid_keyframes(points, weights)
         planes = self.motion_encoder(points.reshape(b * t, n, 3)) if self.motion_planes else None  # (B*T, C, R, R)
         if self.motion_pooling == "centers":
             query = centers[:, None].expand(b, t, k, 3).reshape(b * t, k, 3)
@@ -369,6 +425,21 @@ class DeformationNet(nn.Module):
             return self.motion_mlp(seq.flatten(1)).reshape(b, k, self.latent_dim)
         _, hidden = self.gru(seq)  # (layers, B*K, D)
         return hidden[-1].reshape(b, k, self.latent_dim)  # (B, K, D)
+
+    def _rigid_keyframes(self, points: Tensor, weights: Tensor | None) -> Tensor:
+        """The closed-form motion code of tracks (B, T, N, 3): (B, K, F * 6), per keyframe the weighted Kabsch
+        displacement and rotation vector of each part (weights None: predicted from ``points[:, 0]``)."""
+        b, t, n, _ = points.shape
+        k = self.num_parts
+        if weights is None:
+            weights = self.skinning_weights(points[:, 0])
+        elif weights.shape != (b, n, k):
+            raise ValueError(f"weights must have shape ({b}, {n}, {k}), got {tuple(weights.shape)}")
+        tracks = resample_frames(points.reshape(b, t, n * 3), self.keyframes).reshape(b, self.keyframes, n, 3)
+        motion = part_rigid_motion(tracks, weights)  # (B, F, K, 12), no gradient
+        rotvec = quaternion_to_axis_angle(matrix_to_quaternion(motion[..., 3:].reshape(*motion.shape[:3], 3, 3)))
+        code = torch.cat([motion[..., :3], rotvec], dim=-1)  # (B, F, K, 6)
+        return code.permute(0, 2, 1, 3).reshape(b, k, self.latent_dim)
 
     def time_features(self, times: Tensor) -> Tensor:
         """times (B, T) -> (B, T, 1 + 2F): t, then sin and cos of (i + 1) pi t for i < F."""
@@ -399,6 +470,10 @@ class DeformationNet(nn.Module):
         if centers.shape != (b, k, 3):
             raise ValueError(f"centers must have shape ({b}, {k}, 3), got {tuple(centers.shape)}")
         t = times.shape[1]
+        if self.motion_code == "rigid_keyframes":
+            keys = motion.reshape(b, k, self.keyframes, 6)
+            at = torch.einsum("btf,bkfc->btkc", keyframe_weights(times.to(motion.dtype), self.keyframes), keys)
+            return torch.cat([centers[:, None] + at[..., :3], axis_angle_to_quaternion(at[..., 3:])], dim=-1)
         gamma = self.time_features(times.to(motion.dtype))  # (B, T, 1 + 2F)
         x = torch.cat(
             [motion[:, None].expand(b, t, k, d), gamma[:, :, None].expand(b, t, k, gamma.shape[-1])],

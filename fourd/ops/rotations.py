@@ -16,6 +16,7 @@ __all__ = [
     "matrix_to_quaternion",
     "quaternion_multiply",
     "quaternion_conjugate",
+    "quaternion_to_axis_angle",
     "axis_angle_to_quaternion",
     "quaternion_apply",
 ]
@@ -160,6 +161,26 @@ def axis_angle_to_quaternion(axis_angle: Tensor) -> Tensor:
     safe = torch.where(small, torch.ones_like(angle), angle)
     scale = torch.where(small, 0.5 - angle * angle / 48.0, torch.sin(half) / safe)
     return torch.cat([torch.cos(half), axis_angle * scale], dim=-1)
+
+
+def quaternion_to_axis_angle(q: Tensor, *, eps: float = 1e-8) -> Tensor:
+    """Rotation vector (axis times angle, the angle in [0, pi]) of a quaternion; the inverse of
+    `axis_angle_to_quaternion` for angles below pi.
+
+    Args:
+        q: (..., 4) float (w, x, y, z), normalised here; q and -q give the same vector.
+        eps: below this sine of the half angle the rotation counts as the identity's neighbourhood (first order).
+    Returns:
+        (..., 3) float.
+    """
+    _check_last("q", q, (4,))
+    q = normalize_quaternion(q)
+    q = torch.where(q[..., :1] < 0, -q, q)  # w >= 0: the half angle in [0, pi / 2]
+    sin_half = q[..., 1:].norm(dim=-1, keepdim=True)
+    angle = 2 * torch.atan2(sin_half, q[..., :1])
+    # angle / sin(angle / 2), with its limit 2 near the identity
+    scale = torch.where(sin_half < eps, torch.full_like(angle, 2.0), angle / sin_half.clamp_min(eps))
+    return q[..., 1:] * scale
 
 
 def quaternion_apply(q: Tensor, v: Tensor) -> Tensor:

@@ -8,6 +8,7 @@ from typing import Callable, Dict, Optional
 import torch
 
 from fourd.nn.deformation import DeformationNet, correspondence_loss
+from fourd.ops.lbs import part_rigid_residual
 from fourd.systems.base import BaseModule
 
 
@@ -29,6 +30,9 @@ class DeformationModule(BaseModule):
         usage_weight: weight of the part-usage term ``log K - H(u)``, u the shape's mean skinning weight per part
             (the KL divergence of u from uniform use): it pulls weight towards parts no vertex uses (0: off, the
             paper's plain Eq. 4).
+        part_rigid_weight: weight of `fourd.ops.lbs.part_rigid_residual`, the RMS error of moving every vertex by
+            each part's own transform, unblended, weighted by its skinning weights: every part's transform then
+            learns from its own vertices, not only through the blend (0: off, the paper's plain Eq. 4).
         input_key: batch key the motion encoder reads: "vertices", or "input_points" (completion: the motion comes
             from the noisy point tracks; skinning weights and centres still come from the clean frame-0 vertices,
             as at inference they come from the frame-0 mesh).
@@ -37,13 +41,17 @@ class DeformationModule(BaseModule):
     monitor = "val/correspondence"
 
     def __init__(self, net: DeformationNet, *, optimizer: Callable, scheduler: Optional[Callable] = None,
-                 norm_order: float = 2, usage_weight: float = 0.0, input_key: str = "vertices"):
+                 norm_order: float = 2, usage_weight: float = 0.0, part_rigid_weight: float = 0.0,
+                 input_key: str = "vertices"):
         super().__init__(optimizer=optimizer, scheduler=scheduler)
         self.net = net
         self.norm_order = norm_order
         if usage_weight < 0:
             raise ValueError(f"model.usage_weight must be >= 0, got {usage_weight}")
         self.usage_weight = float(usage_weight)
+        if part_rigid_weight < 0:
+            raise ValueError(f"model.part_rigid_weight must be >= 0, got {part_rigid_weight}")
+        self.part_rigid_weight = float(part_rigid_weight)
         if input_key not in ("vertices", "input_points"):
             raise ValueError(f"model.input_key must be 'vertices' or 'input_points', got {input_key!r}")
         self.input_key = input_key
@@ -63,6 +71,11 @@ class DeformationModule(BaseModule):
         if self.usage_weight > 0:
             parts["usage_kl"] = part_usage_kl(out["weights"])
             loss = loss + self.usage_weight * parts["usage_kl"]
+        if self.part_rigid_weight > 0:
+            v = batch["vertices"]
+            parts["part_rigid"] = part_rigid_residual(v[:, 0], out["weights"], out["centers"], out["transforms"],
+                                                      v).mean()
+            loss = loss + self.part_rigid_weight * parts["part_rigid"]
         parts["loss"] = loss
         return parts, out
 
