@@ -15,11 +15,8 @@ model:
     lr: 5.0e-4
   scheduler:
     step_size: 60              # halve the learning rate after 1,200 steps
-dataset:
-  sdf_points_per_item: 1024    # 0.72x the step cost of 2,048: test IoU 0.466 ± 0.008 against 0.395 ± 0.051 at equal
-                               # CPU time, 3 seeds (benchmarks/stage1_screen.py sdf; README)
 trainer:
-  max_epochs: 160              # 3,200 steps, the time 120 epochs of 2,048 points took (~8 min with data generation)
+  max_epochs: 120              # 2,400 steps, ~6 min on 2 idle cores (denormals flushed, items in memory)
 callbacks:
   sdf_meshes:
     every_n_epochs: 40
