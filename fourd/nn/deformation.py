@@ -400,17 +400,14 @@ class DeformationNet(nn.Module):
             raise ValueError(f"centers must have shape ({b}, {self.num_parts}, 3), got {tuple(centers.shape)}")
         k = self.num_parts
         if self.motion_code == "rigid_keyframes":
-            return self._rigid_keyframes(points, weights)
+            return self._rigid_keyframes(points, self._tracked_weights(points, weights))
         planes = self.motion_encoder(points.reshape(b * t, n, 3)) if self.motion_planes else None  # (B*T, C, R, R)
         if self.motion_pooling == "centers":
             query = centers[:, None].expand(b, t, k, 3).reshape(b * t, k, 3)
             feats = sample_planes(planes, query, bounds=self.bounds, padding=self.padding)  # (B*T, K, C)
             feats = feats.reshape(b, t, k, -1)
         else:
-            if weights is None:
-                weights = self.skinning_weights(points[:, 0])
-            elif weights.shape != (b, n, k):
-                raise ValueError(f"weights must have shape ({b}, {n}, {k}), got {tuple(weights.shape)}")
+            weights = self._tracked_weights(points, weights)
             stats = part_rigid_motion if self.part_features == "rigid" else part_motion_statistics
             feats = stats(points, weights)  # (B, T, K, 12)
             if planes is not None:
@@ -426,15 +423,21 @@ class DeformationNet(nn.Module):
         _, hidden = self.gru(seq)  # (layers, B*K, D)
         return hidden[-1].reshape(b, k, self.latent_dim)  # (B, K, D)
 
-    def _rigid_keyframes(self, points: Tensor, weights: Tensor | None) -> Tensor:
-        """The closed-form motion code of tracks (B, T, N, 3): (B, K, F * 6), per keyframe the weighted Kabsch
-        displacement and rotation vector of each part (weights None: predicted from ``points[:, 0]``)."""
+    def _tracked_weights(self, points: Tensor, weights: Tensor | None) -> Tensor:
+        """The skinning weights (B, N, K) that pool the tracks (B, T, N, 3) into parts: ``weights`` checked, or
+        predicted from ``points[:, 0]`` when None."""
+        b, _, n, _ = points.shape
+        if weights is None:
+            return self.skinning_weights(points[:, 0])
+        if weights.shape != (b, n, self.num_parts):
+            raise ValueError(f"weights must have shape ({b}, {n}, {self.num_parts}), got {tuple(weights.shape)}")
+        return weights
+
+    def _rigid_keyframes(self, points: Tensor, weights: Tensor) -> Tensor:
+        """The closed-form motion code of tracks (B, T, N, 3) with skinning weights (B, N, K): (B, K, F * 6), per
+        keyframe the weighted Kabsch displacement and rotation vector of each part."""
         b, t, n, _ = points.shape
         k = self.num_parts
-        if weights is None:
-            weights = self.skinning_weights(points[:, 0])
-        elif weights.shape != (b, n, k):
-            raise ValueError(f"weights must have shape ({b}, {n}, {k}), got {tuple(weights.shape)}")
         tracks = resample_frames(points.reshape(b, t, n * 3), self.keyframes).reshape(b, self.keyframes, n, 3)
         motion = part_rigid_motion(tracks, weights)  # (B, F, K, 12), no gradient
         rotvec = quaternion_to_axis_angle(matrix_to_quaternion(motion[..., 3:].reshape(*motion.shape[:3], 3, 3)))
