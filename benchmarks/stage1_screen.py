@@ -19,6 +19,7 @@ One JSON line per run; ``--json`` appends it to a file.
 
     python benchmarks/stage1_screen.py sdf --minutes 3 --seed 0
     python benchmarks/stage1_screen.py sdf --minutes 3 --bf16 model.net.ae_init=kaiming
+    python benchmarks/stage1_screen.py sdf --minutes 3 --bypass-bottleneck       # what the 1-D bottleneck costs
     python benchmarks/stage1_screen.py deformation --minutes 2 model.net.latent_dim=64
 
 Needs the quickstart's preprocessed cache (it makes it on first use). Nothing else may run while it runs: the
@@ -77,6 +78,18 @@ def deformation_batches(ds, cfg, g):
         yield {"vertices": verts[b], "times": times[b]}
 
 
+class PlanesPassThrough(torch.nn.Module):
+    """``--bypass-bottleneck``: stands in for the plane auto-encoder, so the SDF MLP reads the tri-plane encoder's
+    planes as they are. A diagnostic of what the bottleneck costs, not a stage-1 model: there is no 1-D shape feature
+    (the "latent" is the planes themselves), so nothing downstream can use it."""
+
+    def encode(self, planes):
+        return planes
+
+    def decode(self, planes):
+        return planes
+
+
 def field_iou(net, ds, indices, num_points: int) -> list:
     """box_iou of the field's sign for each item (shape encoded from its frame-0 sampled vertices)."""
     rng = np.random.default_rng(0)
@@ -105,6 +118,8 @@ def main() -> None:
     ap.add_argument("--epoch-steps", type=int, default=20, help="steps per scheduler step")
     ap.add_argument("--bf16", action="store_true", help="bf16 autocast for the forward (as hardware.precision=bf16-mixed)")
     ap.add_argument("--uniform-frac", type=float, default=None, help="sdf: share of SDF points from the uniform samples")
+    ap.add_argument("--bypass-bottleneck", action="store_true",
+                    help="sdf diagnostic: the SDF MLP reads the encoder's planes, no plane auto-encoder (PlanesPassThrough)")
     ap.add_argument("--iou-points", type=int, default=60_000)
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--save", type=Path, default=None,
@@ -121,6 +136,10 @@ def main() -> None:
     batches = (sdf_batches(train, cfg, args.uniform_frac, g) if args.stage == "sdf"
                else deformation_batches(train, cfg, g))
     module = hydra.utils.instantiate(cfg.model)
+    if args.bypass_bottleneck:
+        if args.stage != "sdf":
+            ap.error("--bypass-bottleneck is an sdf option")
+        module.net.autoencoder = PlanesPassThrough()
     opt = hydra.utils.instantiate(cfg.model.optimizer)(module.parameters())
     sched = hydra.utils.instantiate(cfg.model.scheduler)(opt) if cfg.model.get("scheduler") else None
 
@@ -146,6 +165,7 @@ def main() -> None:
         torch.save({"config": OmegaConf.to_container(cfg.model, resolve=True), "state_dict": module.state_dict()},
                    args.save)
     row = {"stage": args.stage, "overrides": args.overrides, "seed": args.seed, "split": args.split, "bf16": args.bf16,
+           "bypass_bottleneck": args.bypass_bottleneck,
            "uniform_frac": args.uniform_frac, "minutes": args.minutes, "steps": steps}
     test = dm.dataset("test")
     if args.stage == "sdf":

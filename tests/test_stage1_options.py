@@ -163,3 +163,38 @@ def test_sign_term_value_and_what_it_pays_for():
         SDFModule(_FixedField(lambda q: q[..., 0]), optimizer=opt, sign_weight=-1.0)
     with pytest.raises(ValueError, match="sign_temperature"):
         SDFModule(_FixedField(lambda q: q[..., 0]), optimizer=opt, sign_temperature=0.0)
+
+
+def test_shape_frames_all_reads_one_frame_per_item_with_its_own_samples():
+    """shape_frames=all: in training each item is one random frame, its encoder input and SDF samples from that same
+    frame, and over steps every frame is drawn; in eval (validation) and with shape_frames=first it is frame 0;
+    'all' without per-frame SDF samples, or samples whose frame count differs from the input's, is an error."""
+    from fourd.systems.sdf import SDFModule
+
+    B, T, V, P = 3, 5, 4, 6
+    frame = torch.arange(T, dtype=torch.float32)  # every array of frame t holds the value t
+    batch = {"vertices": frame.view(1, T, 1, 1).expand(B, T, V, 3).clone(),
+             "sdf_points": frame.view(1, T, 1, 1).expand(B, T, P, 3).clone(),
+             "sdf_values": frame.view(1, T, 1).expand(B, T, P).clone()}
+    opt = lambda p: torch.optim.Adam(p)  # noqa: E731
+    module = SDFModule(_FixedField(lambda q: q[..., 0]), optimizer=opt, shape_frames="all").train()
+    drawn = set()
+    for _ in range(40):
+        v, q, s = module.shapes(batch)
+        assert v.shape == (B, V, 3) and q.shape == (B, P, 3) and s.shape == (B, P)
+        t = v[:, 0, 0]
+        assert torch.equal(q[:, 0, 0], t) and torch.equal(s[:, 0], t)  # one frame for the input and the samples
+        drawn |= set(t.long().tolist())
+    assert drawn == set(range(T))
+    module.eval()
+    assert all(float(x.max()) == 0.0 for x in module.shapes(batch))
+    first = SDFModule(_FixedField(lambda q: q[..., 0]), optimizer=opt).train()
+    assert all(float(x.max()) == 0.0 for x in first.shapes(batch))
+    frame0 = {"vertices": batch["vertices"], "sdf_points": batch["sdf_points"][:, 0], "sdf_values": batch["sdf_values"][:, 0]}
+    assert all(float(x.max()) == 0.0 for x in first.shapes(frame0))
+    with pytest.raises(ValueError, match="sdf_all_frames"):
+        module.train().shapes(frame0)
+    with pytest.raises(ValueError, match="sdf_points"):
+        module.shapes({**batch, "vertices": batch["vertices"][:, :2]})
+    with pytest.raises(ValueError, match="shape_frames"):
+        SDFModule(_FixedField(lambda q: q[..., 0]), optimizer=opt, shape_frames="random")

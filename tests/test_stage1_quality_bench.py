@@ -1,5 +1,5 @@
 """The pieces of benchmarks/stage1_quality.py that decide what a number means: the budget's clock, the items, the
-in-memory identity split."""
+in-memory identity split; the screen's bottleneck bypass; what a surface offset costs in IoU."""
 
 from __future__ import annotations
 
@@ -7,6 +7,7 @@ import time
 from pathlib import Path
 from types import SimpleNamespace
 
+import numpy as np
 import pytest
 import torch
 
@@ -123,3 +124,33 @@ def test_screen_field_iou_of_the_true_field_is_one_and_of_an_empty_field_zero():
     items = _Items(2)
     assert screen.field_iou(Field(0.2), items, [0, 1], 20_000) == pytest.approx([1.0, 1.0], abs=0.03)
     assert screen.field_iou(Field(-1.0), items, [0], 2_000) == [0.0]
+
+
+def test_screen_bypass_bottleneck_reads_the_encoder_planes():
+    from fourd.nn.shape import SDFNet
+
+    screen = load_script(SCREEN)
+    net = SDFNet(latent_dim=8, plane_channels=4, plane_resolution=8, encoder_hidden=8, encoder_blocks=2,
+                 encoder_unet=False, ae_channels=[8], decoder_layers=2, decoder_hidden=16)
+    net.autoencoder = screen.PlanesPassThrough()
+    assert not any(name.startswith("autoencoder") for name, _ in net.named_parameters())
+    v, q = torch.rand(2, 30, 3) - 0.5, torch.rand(2, 7, 3) - 0.5
+    torch.testing.assert_close(net(v, q)["sdf"], net.sdf(net.encoder(v), q))
+    torch.testing.assert_close(net.sdf_from_latent(net.encode(v), q), net.sdf(net.encoder(v), q))
+
+
+IOU_OFFSET = Path(__file__).resolve().parents[1] / "benchmarks" / "iou_offset.py"
+
+
+def test_iou_offset_of_a_sphere_is_the_ratio_of_the_balls():
+    import trimesh
+
+    bench = load_script(IOU_OFFSET)
+    sphere = trimesh.creation.icosphere(subdivisions=4, radius=0.2)
+    v, f = np.asarray(sphere.vertices), np.asarray(sphere.faces)
+    p = np.array([[0.0, 0.0, 0.23], [0.0, 0.26, 0.0], [0.12, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    assert bench.inside_offset(v, f, 0.05)(p).tolist() == [True, False, True, True]
+    assert bench.inside_offset(v, f, -0.05)(p).tolist() == [False, False, True, True]
+    (grown, shrunk), = bench.offset_ious(v, f, [0.05], 40_000).values()
+    assert grown == pytest.approx((0.2 / 0.25) ** 3, abs=0.02)
+    assert shrunk == pytest.approx((0.15 / 0.2) ** 3, abs=0.02)

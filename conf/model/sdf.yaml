@@ -38,6 +38,8 @@ model:
   eikonal_weight: 0.0
   sign_weight: 0.0             # BCE of sigmoid(-sdf / sign_temperature) vs inside (0: the paper's Eq. 1 alone)
   sign_temperature: 0.01
+  shape_frames: first          # a training item's shape: first (frame 0, the paper) | all (a random frame; needs
+                               # dataset.preprocess.sdf_all_frames=true)
 dataset:
   batch_size: 4
 trainer:

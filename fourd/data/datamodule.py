@@ -20,8 +20,10 @@ key                    shape / dtype           read by
 Stage 2 (``latents=<file>``) reads latents encoded by the frozen stage-1 networks instead: batches are
 ``{"latent": (B, D) float32 z = [s | m], "condition_points": (B, C, 3), "index", "name"}``.
 
-With ``preprocess.sdf_all_frames`` the SDF keys gain a frame axis: (B, T, P, 3) and (B, T, P). Training draws a new
-random subset of SDF and occupancy points at every access; validation and test use a fixed subset per item.
+With ``preprocess.sdf_all_frames`` the SDF keys gain a frame axis: (B, T, P, 3) and (B, T, P); the SDF stage reads
+frame 0 of them, or with ``model.shape_frames=all`` a random frame per item in training (`SDFModule.shapes`).
+Training draws a new random subset of SDF and occupancy points at every access; validation and test use a fixed
+subset per item.
 """
 
 from __future__ import annotations

@@ -26,13 +26,18 @@ class SDFModule(BaseModule):
             part never encloses a volume. The sign term pays for the sign itself, whatever the distance.
         sign_temperature: the distance over which that sigmoid goes from 0.27 to 0.73 (a scale of the SDF).
         input_key: batch key whose frame 0 the shape encoder reads ("vertices", or "input_points" for completion).
+        shape_frames: which frame's shape a training item is: "first" (frame 0, the paper) or "all" (a random frame of
+            each item at every step, its points and its SDF samples: sixteen poses of every training sequence instead
+            of one). "all" needs SDF samples of every frame (``dataset.preprocess.sdf_all_frames``); validation reads
+            frame 0 either way, so its metric stays the paper's.
     """
 
     monitor = "val/sdf_l1"
 
     def __init__(self, net: SDFNet, *, optimizer: Callable, scheduler: Optional[Callable] = None,
                  clamp: Optional[float] = None, kl_weight: float = 0.0, eikonal_weight: float = 0.0,
-                 sign_weight: float = 0.0, sign_temperature: float = 0.01, input_key: str = "vertices"):
+                 sign_weight: float = 0.0, sign_temperature: float = 0.01, input_key: str = "vertices",
+                 shape_frames: str = "first"):
         super().__init__(optimizer=optimizer, scheduler=scheduler)
         self.net = net
         self.clamp = clamp
@@ -47,12 +52,33 @@ class SDFModule(BaseModule):
         if input_key not in ("vertices", "input_points"):
             raise ValueError(f"model.input_key must be 'vertices' or 'input_points', got {input_key!r}")
         self.input_key = input_key
+        if shape_frames not in ("first", "all"):
+            raise ValueError(f"model.shape_frames must be 'first' or 'all', got {shape_frames!r}")
+        self.shape_frames = shape_frames
+
+    def shapes(self, batch: Dict[str, torch.Tensor]):
+        """The shape each item is at this step: (encoder input (B, V, 3), SDF points (B, P, 3), values (B, P)).
+
+        SDF samples (B, P, 3) are frame 0's. With samples of every frame, (B, T, P, 3), an item is frame 0, or in
+        training with ``shape_frames="all"`` a random frame (the encoder input of the same frame)."""
+        inputs, query, target = batch[self.input_key], batch["sdf_points"], batch["sdf_values"]
+        if query.ndim == 3:
+            if self.shape_frames == "all" and self.training:
+                raise ValueError("model.shape_frames=all needs SDF samples of every frame "
+                                 "(dataset.preprocess.sdf_all_frames=true); the batch has frame 0's only")
+            return inputs[:, 0], query, target
+        if query.ndim != 4 or query.shape[1] != inputs.shape[1]:
+            raise ValueError(f"sdf_points must be (B, P, 3) or (B, T, P, 3) with the T of {self.input_key} "
+                             f"{tuple(inputs.shape)}; got {tuple(query.shape)}")
+        rows = torch.arange(query.shape[0], device=query.device)
+        if self.shape_frames == "all" and self.training:
+            frames = torch.randint(0, query.shape[1], (query.shape[0],), device=query.device)
+        else:
+            frames = torch.zeros_like(rows)
+        return inputs[rows, frames], query[rows, frames], target[rows, frames]
 
     def losses(self, batch: Dict[str, torch.Tensor]) -> Dict[str, torch.Tensor]:
-        v0 = batch[self.input_key][:, 0]  # (B, V, 3)
-        query, target = batch["sdf_points"], batch["sdf_values"]  # (B, P, 3), (B, P)
-        if query.ndim != 3:
-            raise ValueError(f"SDFModule trains on frame-0 SDF samples (B, P, 3); got sdf_points {tuple(query.shape)}")
+        v0, query, target = self.shapes(batch)  # (B, V, 3), (B, P, 3), (B, P)
         need_grad = self.eikonal_weight > 0 and torch.is_grad_enabled()
         if need_grad:
             query = query.clone().requires_grad_(True)
