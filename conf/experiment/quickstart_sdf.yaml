@@ -8,7 +8,9 @@ model:
   net:
     latent_dim: 256            # the paper's width
     plane_combine: concat      # 1.15x the step cost of sum; see the README for what was measured
-    ae_channels: [64, 128, 128]
+    ae_channels: [64, 128]     # two stride-2 convs: an 8x8 bottleneck grid (was 4x4 with [64, 128, 128]), latent still
+                               # 256; test IoU 0.532 +- 0.026 against 0.483 +- 0.029, Chamfer-L1 0.0244 against 0.0303,
+                               # 3 seeds at the quickstart's 120 epochs (README "What the shape targets ask")
   sign_weight: 0.05            # the sign term (fourd/systems/sdf.py): test IoU 0.444 ± 0.007 against 0.282 ± 0.184
                                # without, 3 seeds at 3 CPU-minutes (benchmarks/stage1_screen.py; README)
   optimizer:
