@@ -7,6 +7,13 @@
 # (`python train.py experiment=quickstart_sdf` trains the same SDF stage by hand).
 output_dir: outputs
 dataset: synthetic
+# which checkpoint of each stage the later stages read: best (the stage's validation monitor) | last
+use_checkpoint:
+  sdf: last          # val/sdf_l1 (L1 over mostly far-off points) picks poor fields: last beat best on all 5 runs
+                     # measured, IoU 0.622 against 0.446 in a fresh clone (best at epoch 59 of 120; README)
+  deformation: best
+  diffusion: best
+  diffusion_conditional: best
 # overrides every stage gets
 common:
   - hardware.threads=2

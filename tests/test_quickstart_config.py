@@ -83,3 +83,18 @@ def test_stage_progress_prints_epochs_metric_and_time_left():
     assert len(lines) == 4 and lines[0].startswith("[sdf] epoch 2/8  step 40  train/loss 0.05")
     assert "val/sdf_l1" not in lines[0] and "val/sdf_l1 0.02" in lines[-1]
     assert lines[-1].startswith("[sdf] epoch 8/8") and lines[-1].endswith("~0:00 left")
+
+
+def test_use_checkpoint_reads_each_stage_choice_and_refuses_bad_ones():
+    from omegaconf import OmegaConf
+
+    from fourd.pipeline.quickstart import use_checkpoints
+
+    cfg = OmegaConf.load(QUICKSTART)
+    assert use_checkpoints(cfg) == {"sdf": "last", "deformation": "best", "diffusion": "best",
+                                    "diffusion_conditional": "best"}
+    assert use_checkpoints(OmegaConf.create({})) == {stage: "best" for stage in STAGES}
+    with pytest.raises(ValueError, match="unknown stage"):
+        use_checkpoints(OmegaConf.create({"use_checkpoint": {"sdff": "last"}}))
+    with pytest.raises(ValueError, match="'best' or 'last'"):
+        use_checkpoints(OmegaConf.create({"use_checkpoint": {"sdf": "newest"}}))

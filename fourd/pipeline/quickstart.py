@@ -35,6 +35,19 @@ def stage_overrides(cfg, stage: str) -> list:
     return common + list(cfg.conditional.overrides if stage == "diffusion_conditional" else cfg[stage])
 
 
+def use_checkpoints(cfg) -> dict:
+    """``cfg.use_checkpoint``: for each of `STAGES`, which of its checkpoints the later stages read, "best" (its
+    validation monitor's) or "last"; a stage left out reads "best"."""
+    given = dict(cfg.get("use_checkpoint") or {})
+    unknown = sorted(set(given) - set(STAGES))
+    if unknown:
+        raise ValueError(f"use_checkpoint: unknown stage(s) {unknown}; stages are {list(STAGES)}")
+    bad = {k: v for k, v in given.items() if v not in ("best", "last")}
+    if bad:
+        raise ValueError(f"use_checkpoint: each stage reads 'best' or 'last', got {bad}")
+    return {stage: given.get(stage, "best") for stage in STAGES}
+
+
 class StageProgress(L.Callback):
     """Logs a line every ``max_epochs // lines`` epochs (and at the last) while a stage trains: epoch, step, the
     training loss, the stage's validation metric when one is known, the time elapsed and the time left estimated
@@ -68,7 +81,7 @@ def _clock(seconds: float) -> str:
     return f"{m}:{s:02d}"
 
 
-def _train(stage_overrides, run_dir: Path) -> dict:
+def _train(stage_overrides, run_dir: Path, use: str = "best") -> dict:
     from hydra import compose, initialize_config_dir
 
     from fourd.pipeline.training import train
@@ -78,7 +91,7 @@ def _train(stage_overrides, run_dir: Path) -> dict:
     t0 = time.perf_counter()
     log.info("%s: training %s epochs (%s)", run_dir.name, cfg.trainer.max_epochs, cfg.model._target_.rsplit(".", 1)[-1])
     result = train(cfg, run_dir, callbacks=[StageProgress(run_dir.name)])
-    result["use"] = result["best"] or result["last"]  # no validation pass yet: no best checkpoint
+    result["use"] = (result["best"] or result["last"]) if use == "best" else result["last"]  # no best before validation
     result["seconds"] = round(time.perf_counter() - t0, 1)
     log.info("%s: %s", run_dir.name, {k: result[k] for k in ("last", "best", "seconds")})
     return result
@@ -96,15 +109,16 @@ def run(cfg) -> dict:
     root.mkdir(parents=True, exist_ok=True)
     summary = {"run_dir": str(root)}
     t_start = time.perf_counter()
-    sdf = _train(stage_overrides(cfg, "sdf"), root / "sdf")
-    deformation = _train(stage_overrides(cfg, "deformation"), root / "deformation")
+    use = use_checkpoints(cfg)
+    sdf = _train(stage_overrides(cfg, "sdf"), root / "sdf", use["sdf"])
+    deformation = _train(stage_overrides(cfg, "deformation"), root / "deformation", use["deformation"])
     stage1 = [f"model.stage1.sdf={sdf['use']}", f"model.stage1.deformation={deformation['use']}"]
-    diffusion = _train(stage_overrides(cfg, "diffusion") + stage1, root / "diffusion")
+    diffusion = _train(stage_overrides(cfg, "diffusion") + stage1, root / "diffusion", use["diffusion"])
     summary["stages"] = {"sdf": sdf, "deformation": deformation, "diffusion": diffusion}
     if cfg.conditional.enabled:
         summary["stages"]["diffusion_conditional"] = _train(
             stage_overrides(cfg, "diffusion_conditional") + stage1,
-            root / "diffusion_conditional")
+            root / "diffusion_conditional", use["diffusion_conditional"])
 
     module = LatentDiffusionModule.load_from_checkpoint(diffusion["use"])
     s = cfg.samples
