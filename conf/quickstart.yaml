@@ -9,8 +9,8 @@ output_dir: outputs
 dataset: synthetic
 # which checkpoint of each stage the later stages read: best (the stage's validation monitor) | last
 use_checkpoint:
-  sdf: last          # val/sdf_l1 (L1 over mostly far-off points) picks poor fields: last beat best on all 5 runs
-                     # measured, IoU 0.622 against 0.446 in a fresh clone (best at epoch 59 of 120; README)
+  sdf: last          # val/sdf_l1 (L1 over mostly far-off points) ranks fields poorly: with the 8x8 grid the last
+                     # beat the best on all 4 runs, IoU 0.582 +- 0.029 against 0.510 +- 0.047 (README)
   deformation: best
   diffusion: best
   diffusion_conditional: best
