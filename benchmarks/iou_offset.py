@@ -39,14 +39,9 @@ def inside_offset(vertices: np.ndarray, faces: np.ndarray, d: float):
 
 def offset_ious(vertices, faces, offsets, num_points: int) -> dict:
     """{d: (IoU of the grown shape, IoU of the shrunk shape)} against the mesh itself."""
-    out = {}
-    for d in offsets:
-        grown = box_iou(inside_offset(vertices, faces, d), vertices, faces, num_points=num_points,
-                        rng=np.random.default_rng(0))
-        shrunk = box_iou(inside_offset(vertices, faces, -d), vertices, faces, num_points=num_points,
-                         rng=np.random.default_rng(0))
-        out[d] = (grown, shrunk)
-    return out
+    return {d: tuple(box_iou(inside_offset(vertices, faces, sign * d), vertices, faces, num_points=num_points,
+                             rng=np.random.default_rng(0)) for sign in (1, -1))
+            for d in offsets}
 
 
 def main() -> None:
