@@ -5,11 +5,12 @@ from __future__ import annotations
 import math
 
 import hydra
+import numpy as np
 import pytest
 import torch
 
 from fourd.nn import DeformationNet
-from fourd.systems.deformation import DeformationModule, part_usage_kl
+from fourd.systems.deformation import DeformationModule, articulation_scale, part_usage_kl
 
 TINY = dict(num_parts=4, latent_dim=8, plane_channels=4, plane_resolution=8, encoder_hidden=8, encoder_blocks=2,
             encoder_unet=False, classifier_hidden=[16], decoder_layers=2, decoder_hidden=16)
@@ -198,3 +199,61 @@ def test_shape_frames_all_reads_one_frame_per_item_with_its_own_samples():
         module.shapes({**batch, "vertices": batch["vertices"][:, :2]})
     with pytest.raises(ValueError, match="shape_frames"):
         SDFModule(_FixedField(lambda q: q[..., 0]), optimizer=opt, shape_frames="random")
+
+
+def _naive_articulation(v):
+    """Reference: per frame, scipy's best rotation of the centred rest cloud onto the centred frame, then the mean
+    distance of the tracks from that rigid motion."""
+    from scipy.spatial.transform import Rotation
+
+    out = []
+    for seq in v.double().numpy():
+        c0, errs = seq[0].mean(0), []
+        for frame in seq:
+            ct = frame.mean(0)
+            rot, _ = Rotation.align_vectors(frame - ct, seq[0] - c0)
+            errs.append(np.linalg.norm(rot.apply(seq[0] - c0) + ct - frame, axis=-1).mean())
+        out.append(np.mean(errs))
+    return np.array(out)
+
+
+def test_articulation_scale_ignores_rigid_motion_and_matches_a_naive_fit():
+    from scipy.spatial.transform import Rotation
+
+    g = torch.Generator().manual_seed(0)
+    rest = torch.rand(2, 60, 3, generator=g) - 0.5
+    frames = []
+    for t, angle in enumerate([0.0, 0.4, 1.1]):
+        rot = torch.as_tensor(Rotation.from_rotvec([0.3 * angle, angle, 0.0]).as_matrix(), dtype=torch.float32)
+        frames.append(rest @ rot.T + torch.tensor([0.2 * t, 0.0, -0.1 * t]))
+    v = torch.stack(frames, dim=1)  # (2, 3, 60, 3): a rigid motion only
+    assert float(articulation_scale(v).max()) < 1e-5
+    v[1, 1:, :15] += torch.tensor([0.0, 0.08, 0.0])  # the second one also moves a quarter of itself
+    got = articulation_scale(v)
+    assert float(got[1]) > 0.01 and float(got[0]) < 1e-5
+    np.testing.assert_allclose(got.numpy(), _naive_articulation(v), atol=1e-5)
+    with pytest.raises(ValueError, match="vertices"):
+        articulation_scale(torch.rand(60, 3))
+
+
+def test_item_scale_divides_each_sequence_by_its_articulation():
+    torch.manual_seed(0)
+    net = DeformationNet(**TINY)
+    g = torch.Generator().manual_seed(2)
+    v = (torch.rand(2, 1, 40, 3, generator=g) - 0.5).expand(2, 3, 40, 3).clone()
+    v[0, 1:] += 0.3  # travels, rigidly: scale 0, floored
+    v[1, 1:, :10] += 0.1  # in place, a limb moves
+    batch = {"vertices": v, "times": torch.linspace(0, 1, 3).expand(2, 3)}
+    plain = DeformationModule(net, optimizer=torch.optim.Adam)
+    scaled = DeformationModule(net, optimizer=torch.optim.Adam, item_scale="articulation", item_scale_floor=0.01)
+    parts, out = scaled.losses(batch)
+    per_item = (out["vertices"] - v).norm(dim=-1).mean((1, 2))
+    divisor = articulation_scale(v).clamp_min(0.01)
+    assert float(divisor[0]) == pytest.approx(0.01) and float(divisor[1]) > 0.01
+    torch.testing.assert_close(parts["loss"], (per_item / divisor).mean())
+    torch.testing.assert_close(parts["correspondence"], plain.losses(batch)[0]["correspondence"])  # logged plainly
+    assert float(plain.losses(batch)[0]["loss"]) == pytest.approx(float(per_item.mean()), rel=1e-5)
+    with pytest.raises(ValueError, match="item_scale"):
+        DeformationModule(net, optimizer=torch.optim.Adam, item_scale="still")
+    with pytest.raises(ValueError, match="item_scale_floor"):
+        DeformationModule(net, optimizer=torch.optim.Adam, item_scale="articulation", item_scale_floor=0)

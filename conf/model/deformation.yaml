@@ -10,6 +10,7 @@ model:
     latent_dim: 64
     motion_code: learned       # learned (the paper: g_m, g_trans) | rigid_keyframes (closed form: each part's Kabsch motion at keyframes; latent_dim = 6 * keyframes)
     keyframes: 16              # rigid_keyframes only: keyframe count
+    code_sweeps: 0             # rigid_keyframes only: passes that refit the parts' motions to their blend (fourd/ops/parts.py refine_part_motion; 0: each part's own Kabsch fit)
     plane_channels: 128
     plane_resolution: 64
     encoder_hidden: 128
@@ -46,6 +47,8 @@ model:
     gamma: 0.5
   norm_order: 2
   part_rigid_weight: 0.0       # weight of each part's own unblended rigid-fit error (fourd/ops/lbs.py part_rigid_residual; 0: the paper)
+  item_scale: none             # none (the paper's Eq. 4) | articulation: each sequence's error / what no rigid motion of the whole body explains (fourd/systems/deformation.py)
+  item_scale_floor: 0.005      # floor of that divisor
   usage_weight: 0.0            # weight of log K - H(mean part usage), pulls weight onto unused parts (0: the paper's Eq. 4)
 dataset:
   batch_size: 4

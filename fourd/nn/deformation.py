@@ -20,7 +20,9 @@ rigid motion (weighted Kabsch, `fourd.ops.parts.part_rigid_motion`) at ``keyfram
 written as the centroid's displacement and the rotation vector (6 numbers per keyframe), and the transform at t
 interpolates the keyframes linearly (`keyframe_weights`). Only the skinning predictor learns; the code then
 carries every part's motion as exactly as the rig allows, on any body and any motion, where the learned code
-carries what its training motions taught it.
+carries what its training motions taught it. With ``code_sweeps`` > 0 the parts' own fits are refitted to their
+blend (`fourd.ops.parts.refine_part_motion`): where soft weights overlap, each part's own Kabsch fit is not the
+motion whose linear blend best reproduces the tracks.
 
 Vertices then move by skinning (Eq. 3): ``V^t_n = sum_k W_{n,k} (R(q_k^t)(V^0_n - c_k) + t_k^t)``.
 The decoder predicts the translation as ``c_k + delta`` and the quaternion as ``(1, 0, 0, 0) + dq``, both
@@ -38,7 +40,7 @@ from torch import Tensor, nn
 from fourd.nn.shape import SDFDecoder
 from fourd.nn.triplane import TriplanePointNetEncoder, make_activation
 from fourd.ops.lbs import skin
-from fourd.ops.parts import part_motion_statistics, part_rigid_motion, weighted_part_mean
+from fourd.ops.parts import part_motion_statistics, part_rigid_motion, refine_part_motion, weighted_part_mean
 from fourd.ops.rotations import axis_angle_to_quaternion, matrix_to_quaternion, quaternion_to_axis_angle
 from fourd.ops.triplane import sample_planes
 
@@ -203,6 +205,9 @@ class DeformationNet(nn.Module):
         keyframes: ``rigid_keyframes`` only: F, the keyframe count. The tracks given to `encode` are taken as evenly
             spaced over [0, 1] and resampled linearly to F frames (the data's frame count makes every frame a
             keyframe).
+        code_sweeps: ``rigid_keyframes`` only: passes of `fourd.ops.parts.refine_part_motion` over the parts, which
+            turn each part's own Kabsch fit into the motions whose linear blend best fits the tracks (0: each part's
+            own fit).
         plane_channels, plane_resolution: tri-plane width C (128) and resolution R (64), both encoders.
         encoder_hidden, encoder_blocks, encoder_unet, unet_depth, unet_base_channels, encoder_reduce:
             ``TriplanePointNetEncoder`` settings, shared by the skinning and motion encoders.
@@ -248,6 +253,7 @@ class DeformationNet(nn.Module):
         latent_dim: int = 64,
         motion_code: str = "learned",
         keyframes: int = 16,
+        code_sweeps: int = 0,
         plane_channels: int = 128,
         plane_resolution: int = 64,
         encoder_hidden: int = 128,
@@ -289,6 +295,10 @@ class DeformationNet(nn.Module):
                              f"(displacement and rotation vector per keyframe), got latent_dim = {latent_dim}")
         self.motion_code = motion_code
         self.keyframes = int(keyframes)
+        if code_sweeps < 0 or (code_sweeps and motion_code != "rigid_keyframes"):
+            raise ValueError(f"code_sweeps must be >= 0, and 0 unless motion_code is 'rigid_keyframes'; got "
+                             f"code_sweeps = {code_sweeps} with motion_code = {motion_code!r}")
+        self.code_sweeps = int(code_sweeps)
         if skinning not in ("lbs", "dqs"):
             raise ValueError(f"skinning must be 'lbs' or 'dqs', got {skinning!r}")
         if not skinning_temperature > 0:
@@ -440,6 +450,7 @@ class DeformationNet(nn.Module):
         k = self.num_parts
         tracks = resample_frames(points.reshape(b, t, n * 3), self.keyframes).reshape(b, self.keyframes, n, 3)
         motion = part_rigid_motion(tracks, weights)  # (B, F, K, 12), no gradient
+        motion = refine_part_motion(tracks, weights, motion, sweeps=self.code_sweeps)
         rotvec = quaternion_to_axis_angle(matrix_to_quaternion(motion[..., 3:].reshape(*motion.shape[:3], 3, 3)))
         code = torch.cat([motion[..., :3], rotvec], dim=-1)  # (B, F, K, 6)
         return code.permute(0, 2, 1, 3).reshape(b, k, self.latent_dim)

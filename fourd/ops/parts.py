@@ -16,7 +16,7 @@ from torch import Tensor
 
 from fourd.ops.shapes import check_shape
 
-__all__ = ["weighted_part_mean", "part_motion_statistics", "part_rigid_motion", "nearest_rotation"]
+__all__ = ["weighted_part_mean", "part_motion_statistics", "part_rigid_motion", "refine_part_motion", "nearest_rotation"]
 
 
 def weighted_part_mean(values: Tensor, weights: Tensor, *, eps: float = 1e-8) -> Tensor:
@@ -103,3 +103,81 @@ def part_rigid_motion(points: Tensor, weights: Tensor, *, eps: float = 1e-8) -> 
         rot = nearest_rotation(cross)  # (B, T, K, 3, 3)
         out = torch.cat([centroid - centroid[:, :1], rot.reshape(b, t, -1, 9)], dim=-1)
     return out.to(points.dtype)
+
+
+def refine_part_motion(points: Tensor, weights: Tensor, motion: Tensor, *, sweeps: int, min_mass: float = 1e-3,
+                       eps: float = 1e-8) -> Tensor:
+    """Refine each part's rigid motion so that the *blend* of all parts fits the tracks, not each part alone.
+
+    `part_rigid_motion` fits part k's motion to its own vertices, weighted by W_nk; but linear blend skinning moves
+    vertex n by ``sum_k W_nk T_k(X_n^0)``, so where parts overlap (soft weights at every joint) each part's own
+    best fit is not the best blend. This minimises the skinning error itself,
+
+        E = sum_n | sum_k W_nk T_k(X_n^0) - X_n^t |^2,   T_k(x) = R_k (x - c_k) + c_k + d_k,
+
+    over rotations R_k and displacements d_k, by block coordinate descent (as in skinning decomposition, SSDR):
+    part by part, the others held fixed, T_k gets its exact minimiser, a weighted Kabsch of the residual targets
+    q_n = X_n^t - sum_{j != k} W_nj T_j(X_n^0) against a_n X_n^0 with a_n = W_nk. E never increases. Frame 0 keeps
+    the identity when the weights sum to one per point. Parts whose mean squared weight is below ``min_mass`` keep
+    their motion (their fit would be decided by almost nothing). Each update reads only moments of the points
+    (``sum_n W_nk X_n^t [X_n^0, 1]^T`` and ``sum_n W_nk W_nj [X_n^0, 1][X_n^0, 1]^T``, taken once), so a sweep costs
+    nothing that grows with the point count. No gradient, float32, as `part_rigid_motion`.
+
+    Args:
+        points: (B, T, N, 3) float point tracks; frame 0 is the rest pose.
+        weights: (B, N, K) float skinning weights of the points (rows summing to one).
+        motion: (B, T, K, 12) float ``[d (3), vec(R) (9, row-major)]`` to start from (`part_rigid_motion`), about the
+            centres c_k, the weighted centroids of frame 0.
+        sweeps: passes over the K parts (0: ``motion`` unchanged).
+        min_mass: parts with ``mean_n W_nk^2`` below this are left as they are.
+        eps: lower bound on a part's total weight.
+    Returns:
+        (B, T, K, 12) float, the same layout.
+    """
+    sizes: dict = {}
+    check_shape("points", points, ("B", "T", "N", 3), sizes, floating=True)
+    check_shape("weights", weights, ("B", "N", "K"), sizes, floating=True)
+    check_shape("motion", motion, ("B", "T", "K", 12), sizes, floating=True)
+    if sweeps < 0:
+        raise ValueError(f"sweeps must be >= 0, got {sweeps}")
+    if sweeps == 0:
+        return motion
+    with torch.no_grad():
+        x, w = points.float(), weights.float()
+        b, t, n, _ = x.shape
+        k_parts = w.shape[-1]
+        rest = torch.cat([x[:, 0], torch.ones_like(x[:, 0, :, :1])], dim=-1)  # (B, N, 4): [X^0, 1]
+        # Every sum over the points the updates need, taken once. With T_j(x) = A_j [x, 1] (A_j 3x4), laid out as
+        # (B, T*3, 4K) with column (j, d), the residual moment of part k is S_k = sum_n W_nk q_n [X_n^0, 1]^T
+        # = X_k - sum_{j != k} A_j M_jk, where X_k = sum_n W_nk X_n^t [X_n^0, 1]^T and
+        # M_jk = sum_n W_nj W_nk [X_n^0, 1][X_n^0, 1]^T are blocks of two matrix products.
+        lifted = (w[..., :, None] * rest[..., None, :]).reshape(b, n, k_parts * 4)  # W_nk [X_n^0, 1]: (B, N, 4K)
+        data = x.transpose(2, 3).reshape(b, t * 3, n) @ lifted  # (B, T*3, 4K): the X_k side by side
+        gram = lifted.transpose(1, 2) @ lifted  # (B, 4K, 4K): the M_jk
+        mass = torch.diagonal(gram, dim1=1, dim2=2)[:, 3::4]  # sum_n W_nk^2: (B, K)
+        p_bar = gram[:, 3::4].reshape(b, k_parts, k_parts, 4).diagonal(dim1=1, dim2=2).transpose(1, 2)[..., :3]
+        p_bar = p_bar / mass.clamp_min(eps)[..., None]  # (B, K, 3): sum_n W_nk^2 X_n^0 / sum_n W_nk^2
+        active = mass / n >= min_mass  # (B, K)
+        centers = weighted_part_mean(x[:, :1], w, eps=eps)[:, 0]  # (B, K, 3)
+        rot = motion[..., 3:].float().reshape(b, t, k_parts, 3, 3)
+        shift = centers[:, None] + motion[..., :3].float() - torch.einsum("btkij,bkj->btki", rot, centers)
+        affine = torch.cat([rot, shift[..., None]], dim=-1).permute(0, 1, 3, 2, 4).reshape(b, t * 3, k_parts * 4)
+        affine = affine.contiguous()
+        for _ in range(sweeps):
+            for k in range(k_parts):
+                if not bool(active[:, k].any()):
+                    continue
+                cols = slice(4 * k, 4 * k + 4)
+                own = affine[:, :, cols] @ gram[:, cols, cols]
+                moment = (data[:, :, cols] - affine @ gram[:, :, cols] + own).reshape(b, t, 3, 4)  # S_k
+                q_bar = moment[..., 3] / mass[:, k].clamp_min(eps)[:, None, None]  # (B, T, 3)
+                # the weighted Kabsch of the residual targets q_n against a_n X_n^0, a_n = W_nk
+                new_rot = nearest_rotation(moment[..., :3] - moment[..., 3:] * p_bar[:, None, k, None, :])
+                new_shift = q_bar - torch.einsum("btij,bj->bti", new_rot, p_bar[:, k])
+                new = torch.cat([new_rot, new_shift[..., None]], dim=-1).reshape(b, t * 3, 4)
+                affine[:, :, cols] = torch.where(active[:, k, None, None], new, affine[:, :, cols])
+        affine = affine.reshape(b, t, 3, k_parts, 4).transpose(2, 3)  # (B, T, K, 3, 4)
+        rot = affine[..., :3]
+        disp = affine[..., 3] + torch.einsum("btkij,bkj->btki", rot, centers) - centers[:, None]
+        out = torch.cat([disp, rot.reshape(b, t, k_parts, 9)], dim=-1)
+    return out.to(motion.dtype)

@@ -9,6 +9,7 @@ import torch
 
 from fourd.nn.deformation import DeformationNet, correspondence_loss
 from fourd.ops.lbs import part_rigid_residual
+from fourd.ops.parts import part_rigid_motion
 from fourd.systems.base import BaseModule
 
 
@@ -22,6 +23,23 @@ def part_usage_kl(weights: torch.Tensor) -> torch.Tensor:
     return (u * (u * weights.shape[-1]).log()).sum(-1).mean()
 
 
+def articulation_scale(vertices: torch.Tensor) -> torch.Tensor:
+    """How much of each sequence's motion no single rigid motion explains: the mean distance of the vertex tracks
+    from the whole body moved by its best rigid motion per frame (a one-part weighted Kabsch). A walk's root
+    travel and a turn cost nothing here; a waving arm does. No gradient.
+    vertices: (B, T, N, 3) float -> (B,) float."""
+    if vertices.ndim != 4 or vertices.shape[-1] != 3:
+        raise ValueError(f"vertices must have shape (B, T, N, 3), got {tuple(vertices.shape)}")
+    with torch.no_grad():
+        v = vertices.float()
+        b, t = v.shape[:2]
+        motion = part_rigid_motion(v, torch.ones_like(v[:, 0, :, :1]))[:, :, 0]  # (B, T, 12)
+        rot = motion[..., 3:].reshape(b, t, 3, 3)
+        c0 = v[:, :1].mean(2, keepdim=True)  # (B, 1, 1, 3)
+        rigid = torch.einsum("btij,bnj->btni", rot, (v[:, 0:1] - c0)[:, 0]) + c0 + motion[..., None, :3]
+        return (rigid - v).norm(dim=-1).mean((1, 2)).to(vertices.dtype)
+
+
 class DeformationModule(BaseModule):
     """Args:
         net: the `DeformationNet`.
@@ -33,6 +51,11 @@ class DeformationModule(BaseModule):
         part_rigid_weight: weight of `fourd.ops.lbs.part_rigid_residual`, the RMS error of moving every vertex by
             each part's own transform, unblended, weighted by its skinning weights: every part's transform then
             learns from its own vertices, not only through the blend (0: off, the paper's plain Eq. 4).
+        item_scale: how the correspondence loss weighs a batch's sequences: "none" (the paper's Eq. 4, one mean
+            over every vertex) or "articulation": each sequence's mean error divided by its `articulation_scale`
+            (floored at ``item_scale_floor``), so a sequence that only waves an arm teaches the rig as much as one
+            that walks; the logged ``correspondence`` stays the plain mean.
+        item_scale_floor: the floor of that divisor (a sequence moving rigidly has scale 0).
         input_key: batch key the motion encoder reads: "vertices", or "input_points" (completion: the motion comes
             from the noisy point tracks; skinning weights and centres still come from the clean frame-0 vertices,
             as at inference they come from the frame-0 mesh).
@@ -42,7 +65,7 @@ class DeformationModule(BaseModule):
 
     def __init__(self, net: DeformationNet, *, optimizer: Callable, scheduler: Optional[Callable] = None,
                  norm_order: float = 2, usage_weight: float = 0.0, part_rigid_weight: float = 0.0,
-                 input_key: str = "vertices"):
+                 item_scale: str = "none", item_scale_floor: float = 0.005, input_key: str = "vertices"):
         super().__init__(optimizer=optimizer, scheduler=scheduler)
         self.net = net
         self.norm_order = norm_order
@@ -52,6 +75,11 @@ class DeformationModule(BaseModule):
         if part_rigid_weight < 0:
             raise ValueError(f"model.part_rigid_weight must be >= 0, got {part_rigid_weight}")
         self.part_rigid_weight = float(part_rigid_weight)
+        if item_scale not in ("none", "articulation"):
+            raise ValueError(f"model.item_scale must be 'none' or 'articulation', got {item_scale!r}")
+        if not item_scale_floor > 0:
+            raise ValueError(f"model.item_scale_floor must be > 0, got {item_scale_floor}")
+        self.item_scale, self.item_scale_floor = item_scale, float(item_scale_floor)
         if input_key not in ("vertices", "input_points"):
             raise ValueError(f"model.input_key must be 'vertices' or 'input_points', got {input_key!r}")
         self.input_key = input_key
@@ -64,7 +92,12 @@ class DeformationModule(BaseModule):
 
     def losses(self, batch: Dict[str, torch.Tensor]) -> Dict[str, torch.Tensor]:
         out = self.forward_batch(batch)
-        loss = correspondence_loss(out["vertices"], batch["vertices"], order=self.norm_order)
+        if self.item_scale == "articulation":
+            per_item = torch.linalg.vector_norm(out["vertices"] - batch["vertices"], ord=self.norm_order, dim=-1)
+            scale = articulation_scale(batch["vertices"]).clamp_min(self.item_scale_floor)
+            loss = (per_item.mean((1, 2)) / scale).mean()
+        else:
+            loss = correspondence_loss(out["vertices"], batch["vertices"], order=self.norm_order)
         with torch.no_grad():  # mean L2 distance of the predicted vertex tracks, whatever the loss's norm
             err = (out["vertices"] - batch["vertices"]).norm(dim=-1).mean()
         parts = {"correspondence": err}
