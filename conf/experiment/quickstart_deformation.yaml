@@ -14,8 +14,9 @@ model:
     skinning_prior: none          # the k-means prior clusters whichever point set it is given, so a subsample and its
                                   # full mesh get different parts: the code of one then moves the wrong parts of the other
     code_sweeps: 2                # the parts' motions refitted to their blend (fourd/ops/parts.py refine_part_motion);
-                                  # with usage_weight below: test correspondence 0.0088-0.0096 against 0.0119-0.0123,
-                                  # in-place 0.43 against 0.57-0.60 x still (README "The rig holds the articulation")
+                                  # with usage_weight below: test correspondence 0.0095 +- 0.0007 against 0.0121 +-
+                                  # 0.0002, in-place 0.44 +- 0.01 against 0.59 +- 0.02 x still, 3 seeds at the quickstart's
+                                  # 100 epochs (README "The rig holds the articulation back")
   usage_weight: 0.01              # keeps parts in use: code_sweeps without it collapsed the rig to 3 parts
   optimizer:
     lr: 5.0e-4

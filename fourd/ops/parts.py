@@ -161,8 +161,8 @@ def refine_part_motion(points: Tensor, weights: Tensor, motion: Tensor, *, sweep
         centers = weighted_part_mean(x[:, :1], w, eps=eps)[:, 0]  # (B, K, 3)
         rot = motion[..., 3:].float().reshape(b, t, k_parts, 3, 3)
         shift = centers[:, None] + motion[..., :3].float() - torch.einsum("btkij,bkj->btki", rot, centers)
+        # (B, T*3, 4K), a copy (the permuted layout is no view), so the updates below write into it in place
         affine = torch.cat([rot, shift[..., None]], dim=-1).permute(0, 1, 3, 2, 4).reshape(b, t * 3, k_parts * 4)
-        affine = affine.contiguous()
         for _ in range(sweeps):
             for k in range(k_parts):
                 if not bool(active[:, k].any()):
