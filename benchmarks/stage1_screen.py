@@ -150,6 +150,7 @@ def main() -> None:
     start, steps = clock(), 0
     while clock() - start < 60 * args.minutes:
         batch = next(batches)
+        module.loop_epoch = steps / args.epoch_steps  # what an epoch-scheduled option reads (model.bypass_share)
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=args.bf16):
             parts = module.losses(batch)
         loss = (parts[0] if isinstance(parts, tuple) else parts)["loss"]

@@ -257,3 +257,91 @@ def test_item_scale_divides_each_sequence_by_its_articulation():
         DeformationModule(net, optimizer=torch.optim.Adam, item_scale="still")
     with pytest.raises(ValueError, match="item_scale_floor"):
         DeformationModule(net, optimizer=torch.optim.Adam, item_scale="articulation", item_scale_floor=0)
+
+
+SDF_TINY = dict(latent_dim=8, plane_channels=4, plane_resolution=8, encoder_hidden=8, encoder_blocks=2,
+                encoder_unet=False, ae_channels=[8], decoder_layers=2, decoder_hidden=16)
+
+
+def test_sdf_bypass_reads_the_encoder_planes_for_its_points_only():
+    """SDFNet.forward(bypass=k): the first k queries are the MLP on the encoder's planes, the rest on the planes
+    decoded from s, each equal to computing it by hand; plane_mse is the decoded planes' squared error relative to
+    the encoder planes' mean square; bypass=0 is the plain forward."""
+    from fourd.nn.shape import SDFNet
+    from fourd.ops.triplane import PLANES
+
+    torch.manual_seed(0)
+    net = SDFNet(**SDF_TINY).eval()
+    v, q = torch.rand(2, 30, 3) - 0.5, torch.rand(2, 10, 3) - 0.5
+    with torch.no_grad():
+        plain = net(v, q)
+        out = net(v, q, bypass=4)
+        encoded = net.encoder(v)
+        decoded = net.decode_planes(net.encode(v))
+        assert torch.allclose(out["sdf"][:, :4], net.sdf(encoded, q[:, :4]), atol=1e-6)
+        assert torch.allclose(out["sdf"][:, 4:], net.sdf(decoded, q[:, 4:]), atol=1e-6)
+        assert torch.allclose(plain["sdf"], net.sdf(decoded, q), atol=1e-6) and "plane_mse" not in plain
+        assert not torch.allclose(out["sdf"][:, :4], plain["sdf"][:, :4], atol=1e-4)  # the two paths differ
+        err = sum(float((decoded[k] - encoded[k]).pow(2).sum()) for k in PLANES)
+        ms = sum(float(encoded[k].pow(2).sum()) for k in PLANES)
+        assert float(out["plane_mse"]) == pytest.approx(err / ms, rel=1e-4)
+    with pytest.raises(ValueError, match="bypass"):
+        net(v, q, bypass=11)
+
+
+def test_sdf_bypass_schedule_falls_to_zero_and_plane_weight_trains_the_autoencoder_only():
+    """bypass_share falls linearly to 0 over bypass_epochs (by the step's fraction of an epoch), is 0 in eval; the
+    plane term reaches the plane auto-encoder (and the encoder through its input), never the SDF MLP."""
+    from types import SimpleNamespace
+
+    from fourd.nn.shape import SDFNet
+    from fourd.systems.sdf import SDFModule
+
+    opt = lambda p: torch.optim.Adam(p)  # noqa: E731
+    module = SDFModule(SDFNet(**SDF_TINY), optimizer=opt, bypass_share=0.5, bypass_epochs=4, plane_weight=1.0).train()
+    with pytest.raises(RuntimeError, match="Trainer"):
+        module.bypass_points(100)  # its schedule counts the Trainer's epochs, or a plain loop's loop_epoch
+    module.loop_epoch = 2.0
+    assert module.bypass_points(100) == 25
+    module.loop_epoch = None
+    fake = SimpleNamespace(num_training_batches=10, accumulate_grad_batches=1, global_step=0)
+    module.trainer = fake  # what bypass_points reads of a Trainer
+    seen = {}
+    for step in (0, 10, 20, 30, 35, 40, 80):
+        fake.global_step = step
+        seen[step] = module.bypass_points(100)
+    assert seen == {0: 50, 10: 38, 20: 25, 30: 12, 35: 6, 40: 0, 80: 0}, seen
+    fake.accumulate_grad_batches = 2  # 5 optimiser steps per epoch
+    fake.global_step = 10
+    assert module.bypass_points(100) == 25
+    fake.global_step = 0
+    assert module.eval().bypass_points(100) == 0
+    module.train()
+    batch = {"vertices": torch.rand(2, 1, 30, 3) - 0.5, "sdf_points": torch.rand(2, 12, 3) - 0.5,
+             "sdf_values": torch.rand(2, 12) - 0.5}
+    grads = {}
+    for w in (0.0, 1.0):
+        module.plane_weight = w
+        module.zero_grad()
+        module.losses(batch)["loss"].backward()
+        grads[w] = {n: p.grad.clone() for n, p in module.named_parameters() if p.grad is not None}
+    assert "plane_mse" in module.losses(batch)
+
+    def moved(prefix):
+        return any(not torch.allclose(grads[0.0][n], grads[1.0][n]) for n in grads[1.0] if n.startswith(prefix))
+    assert moved("net.autoencoder.") and moved("net.encoder.") and not moved("net.decoder.")
+    with pytest.raises(ValueError, match="bypass_share"):
+        SDFModule(SDFNet(**SDF_TINY), optimizer=opt, bypass_share=1.0, bypass_epochs=1)
+    with pytest.raises(ValueError, match="bypass_epochs"):
+        SDFModule(SDFNet(**SDF_TINY), optimizer=opt, bypass_share=0.5)
+    with pytest.raises(ValueError, match="plane_weight"):
+        SDFModule(SDFNet(**SDF_TINY), optimizer=opt, plane_weight=-1.0)
+
+
+def test_paper_sdf_config_keeps_eq1_and_no_bypass(compose):
+    """model=sdf without an experiment: the paper's Eq. 1 and every point through the bottleneck; the quickstart's
+    bypass schedule and sign term live in its experiment config."""
+    cfg = compose("train", ["model=sdf"])
+    assert (cfg.model.sign_weight, cfg.model.bypass_share, cfg.model.plane_weight) == (0.0, 0.0, 0.0)
+    module = hydra.utils.instantiate(cfg.model).train()
+    assert module.bypass_share == 0.0 and module.bypass_points(2048) == 0  # no Trainer needed when off

@@ -13,6 +13,11 @@ model:
                                # 3 seeds at the quickstart's 120 epochs (README "What the shape targets ask")
   sign_weight: 0.05            # the sign term (fourd/systems/sdf.py): test IoU 0.444 ± 0.007 against 0.282 ± 0.184
                                # without, 3 seeds at 3 CPU-minutes (benchmarks/stage1_screen.py; README)
+  bypass_share: 0.5            # staged: half of each shape's SDF points skip the bottleneck at the start, falling to
+  bypass_epochs: 60            # none by epoch 60, the AE learning the encoder's planes meanwhile (plane_weight); test
+  plane_weight: 0.01           # IoU 0.594 +- 0.018 against 0.548 +- 0.017 (first 12), 0.563 +- 0.002 against 0.507 +-
+                               # 0.018 (16 spread), 3 seeds at the quickstart's 120 epochs, last checkpoints, one
+                               # machine (README "A staged schedule")
   optimizer:
     lr: 5.0e-4
   scheduler:

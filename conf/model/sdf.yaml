@@ -38,6 +38,10 @@ model:
   eikonal_weight: 0.0
   sign_weight: 0.0             # BCE of sigmoid(-sdf / sign_temperature) vs inside (0: the paper's Eq. 1 alone)
   sign_temperature: 0.01
+  bypass_share: 0.0            # staged schedule: this share of SDF points skips the 1-D bottleneck at the start,
+                               # falling to 0 over bypass_epochs (0: off, the paper; fourd/systems/sdf.py)
+  bypass_epochs: 0
+  plane_weight: 0.0            # decoded planes vs the encoder's (held fixed) while the bypass is on
   shape_frames: first          # a training item's shape: first (frame 0, the paper) | all (a random frame; needs
                                # dataset.preprocess.sdf_all_frames=true)
 dataset:

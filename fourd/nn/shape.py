@@ -250,7 +250,10 @@ class SDFNet(nn.Module):
     def encode_distribution(self, vertices: Tensor) -> tuple[Tensor, Tensor | None]:
         """vertices: (B, N, 3) float -> (mean (B, D), logvar (B, D) or None if not variational)."""
         self._check_points("vertices", vertices)
-        h = self.autoencoder.encode(self.encoder(vertices))
+        return self._distribution(self.encoder(vertices))
+
+    def _distribution(self, planes: dict[str, Tensor]) -> tuple[Tensor, Tensor | None]:
+        h = self.autoencoder.encode(planes)
         if not self.variational:
             return h, None
         mean, logvar = h.chunk(2, dim=-1)
@@ -278,14 +281,32 @@ class SDFNet(nn.Module):
         """latent (B, D), query (B, P, 3) -> (B, P)."""
         return self.sdf(self.decode_planes(latent), query)
 
-    def forward(self, vertices: Tensor, query: Tensor) -> dict[str, Tensor]:
-        """vertices (B, N, 3), query (B, P, 3) -> {"sdf": (B, P), "latent": (B, D)[, "kl": scalar]}."""
-        mean, logvar = self.encode_distribution(vertices)
+    def forward(self, vertices: Tensor, query: Tensor, *, bypass: int = 0) -> dict[str, Tensor]:
+        """vertices (B, N, 3), query (B, P, 3) -> {"sdf": (B, P), "latent": (B, D)[, "kl": scalar]}.
+
+        ``bypass`` (a training schedule, `SDFModule`'s ``bypass_share``): the first ``bypass`` of the P queries read
+        the tri-plane encoder's planes directly instead of the ones decoded from s, and the output adds
+        "plane_mse", the mean squared difference of the decoded planes from the encoder's (those held fixed), relative
+        to the encoder planes' mean square (so 1 is a decoder that outputs zeros)."""
+        self._check_points("vertices", vertices)
+        encoded = self.encoder(vertices)
+        mean, logvar = self._distribution(encoded)
         if logvar is not None and self.training:
             latent = mean + torch.randn_like(mean) * (0.5 * logvar).exp()
         else:
             latent = mean
-        out = {"sdf": self.sdf(self.decode_planes(latent), query), "latent": latent}
+        planes = self.decode_planes(latent)
+        if bypass:
+            if not 0 < bypass <= query.shape[1]:
+                raise ValueError(f"bypass must be in [0, P={query.shape[1]}], got {bypass}")
+            sdf = torch.cat([self.sdf(encoded, query[:, :bypass]), self.sdf(planes, query[:, bypass:])], dim=1)
+        else:
+            sdf = self.sdf(planes, query)
+        out = {"sdf": sdf, "latent": latent}
+        if bypass:
+            target = torch.stack([encoded[k].detach() for k in PLANES])
+            error = torch.stack([planes[k] for k in PLANES]) - target
+            out["plane_mse"] = error.pow(2).mean() / target.pow(2).mean().clamp_min(1e-12)
         if logvar is not None:
             out["kl"] = kl_divergence(mean, logvar)
         return out

@@ -3,6 +3,7 @@ Validation meshes (val/iou, val/chamfer_l1, pictures) are `fourd.eval.callbacks.
 
 from __future__ import annotations
 
+import math
 from typing import Callable, Dict, Optional
 
 import torch
@@ -30,6 +31,17 @@ class SDFModule(BaseModule):
             each item at every step, its points and its SDF samples: sixteen poses of every training sequence instead
             of one). "all" needs SDF samples of every frame (``dataset.preprocess.sdf_all_frames``); validation reads
             frame 0 either way, so its metric stays the paper's.
+        bypass_share: a staged schedule that ends in the paper's network (0 = off, the paper). At the start of
+            training this share of each item's SDF points is read by the SDF MLP on the tri-plane encoder's planes
+            directly, skipping the 1-D bottleneck (the rest through it, as always); the share falls linearly to 0
+            over ``bypass_epochs`` epochs, and from then on (and in validation) every point goes through the
+            bottleneck. The encoder and the MLP learn a local field at the speed of a network with no bottleneck,
+            while the plane auto-encoder learns to reproduce the encoder's planes (``plane_weight``).
+        bypass_epochs: the epochs over which ``bypass_share`` falls to 0 (> 0 when the share is).
+        plane_weight: weight of the decoded planes' mean squared difference from the encoder's (held fixed),
+            relative to the encoder planes' mean square, while the bypass is on (the encoder still gets its gradient
+            through the auto-encoder's input: planes that compress well); 0 = the auto-encoder learns from the SDF
+            loss alone.
     """
 
     monitor = "val/sdf_l1"
@@ -37,7 +49,8 @@ class SDFModule(BaseModule):
     def __init__(self, net: SDFNet, *, optimizer: Callable, scheduler: Optional[Callable] = None,
                  clamp: Optional[float] = None, kl_weight: float = 0.0, eikonal_weight: float = 0.0,
                  sign_weight: float = 0.0, sign_temperature: float = 0.01, input_key: str = "vertices",
-                 shape_frames: str = "first"):
+                 shape_frames: str = "first", bypass_share: float = 0.0, bypass_epochs: int = 0,
+                 plane_weight: float = 0.0):
         super().__init__(optimizer=optimizer, scheduler=scheduler)
         self.net = net
         self.clamp = clamp
@@ -55,6 +68,37 @@ class SDFModule(BaseModule):
         if shape_frames not in ("first", "all"):
             raise ValueError(f"model.shape_frames must be 'first' or 'all', got {shape_frames!r}")
         self.shape_frames = shape_frames
+        if not 0 <= bypass_share < 1:
+            raise ValueError(f"model.bypass_share must be in [0, 1), got {bypass_share}")
+        if bypass_share > 0 and bypass_epochs < 1:
+            raise ValueError(f"model.bypass_epochs must be >= 1 when model.bypass_share > 0, got {bypass_epochs}")
+        if plane_weight < 0:
+            raise ValueError(f"model.plane_weight must be >= 0, got {plane_weight}")
+        self.bypass_share = float(bypass_share)
+        self.bypass_epochs = int(bypass_epochs)
+        self.plane_weight = float(plane_weight)
+        #: epochs done, for a training loop without a Trainer (benchmarks/stage1_screen.py sets it every step);
+        #: None: the attached Trainer's step count says
+        self.loop_epoch: Optional[float] = None
+
+    def bypass_points(self, num_points: int) -> int:
+        """How many of an item's ``num_points`` SDF points skip the bottleneck at this step (``bypass_share``,
+        falling linearly to 0 over ``bypass_epochs``, by the step's fraction of an epoch); 0 outside training."""
+        if not (self.training and self.bypass_share > 0):
+            return 0
+        if self.loop_epoch is not None:
+            epoch = float(self.loop_epoch)
+        else:
+            try:
+                trainer = self.trainer
+            except RuntimeError:
+                raise RuntimeError("model.bypass_share schedules by epochs: attach this SDFModule to a Trainer, or set "
+                                   "its loop_epoch in a plain training loop") from None
+            batches = trainer.num_training_batches
+            per_epoch = 1 if batches == float("inf") else max(math.ceil(batches / trainer.accumulate_grad_batches), 1)
+            epoch = trainer.global_step / per_epoch
+        share = self.bypass_share * max(0.0, 1.0 - epoch / self.bypass_epochs)
+        return int(round(share * num_points))
 
     def shapes(self, batch: Dict[str, torch.Tensor]):
         """The shape each item is at this step: (encoder input (B, V, 3), SDF points (B, P, 3), values (B, P)).
@@ -82,9 +126,12 @@ class SDFModule(BaseModule):
         need_grad = self.eikonal_weight > 0 and torch.is_grad_enabled()
         if need_grad:
             query = query.clone().requires_grad_(True)
-        out = self.net(v0, query)
+        bypass = self.bypass_points(query.shape[1])
+        out = self.net(v0, query, bypass=bypass) if bypass else self.net(v0, query)
         pred = out["sdf"]
         parts = {}
+        if "plane_mse" in out:
+            parts["plane_mse"] = out["plane_mse"]
         if self.sign_weight > 0:
             # far outside points give gradients below 1e-38 (denormals): hardware.flush_denormal keeps them cheap
             parts["sign"] = F.binary_cross_entropy_with_logits(-pred.float() / self.sign_temperature,
@@ -95,6 +142,8 @@ class SDFModule(BaseModule):
         loss = parts["sdf_l1"]
         if "sign" in parts:
             loss = loss + self.sign_weight * parts["sign"]
+        if "plane_mse" in out and self.plane_weight > 0:
+            loss = loss + self.plane_weight * out["plane_mse"]
         if "kl" in out and self.kl_weight > 0:
             parts["kl"] = out["kl"]
             loss = loss + self.kl_weight * out["kl"]
