@@ -300,13 +300,12 @@ class SDFNet(nn.Module):
             if not 0 < bypass <= query.shape[1]:
                 raise ValueError(f"bypass must be in [0, P={query.shape[1]}], got {bypass}")
             sdf = torch.cat([self.sdf(encoded, query[:, :bypass]), self.sdf(planes, query[:, bypass:])], dim=1)
-        else:
-            sdf = self.sdf(planes, query)
-        out = {"sdf": sdf, "latent": latent}
-        if bypass:
             target = torch.stack([encoded[k].detach() for k in PLANES])
             error = torch.stack([planes[k] for k in PLANES]) - target
-            out["plane_mse"] = error.pow(2).mean() / target.pow(2).mean().clamp_min(1e-12)
+            out = {"sdf": sdf, "latent": latent,
+                   "plane_mse": error.pow(2).mean() / target.pow(2).mean().clamp_min(1e-12)}
+        else:
+            out = {"sdf": self.sdf(planes, query), "latent": latent}
         if logvar is not None:
             out["kl"] = kl_divergence(mean, logvar)
         return out
