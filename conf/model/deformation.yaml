@@ -49,6 +49,8 @@ model:
   part_rigid_weight: 0.0       # weight of each part's own unblended rigid-fit error (fourd/ops/lbs.py part_rigid_residual; 0: the paper)
   item_scale: none             # none (the paper's Eq. 4) | articulation: each sequence's error / what no rigid motion of the whole body explains (fourd/systems/deformation.py)
   item_scale_floor: 0.005      # floor of that divisor
+  augment_mirror: 0.0          # training: probability of a sequence's left-right mirror image, x -> -x (0: the paper)
+  augment_yaw: 0.0             # training: each sequence turned about +y by up to this many degrees (0: the paper)
   usage_weight: 0.0            # weight of log K - H(mean part usage), pulls weight onto unused parts (0: the paper's Eq. 4)
 dataset:
   batch_size: 4

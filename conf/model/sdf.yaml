@@ -42,6 +42,8 @@ model:
                                # falling to 0 over bypass_epochs (0: off, the paper; fourd/systems/sdf.py)
   bypass_epochs: 0
   plane_weight: 0.0            # decoded planes vs the encoder's (held fixed) while the bypass is on
+  augment_mirror: 0.0          # training: probability of an item's left-right mirror image, x -> -x (0: the paper)
+  augment_yaw: 0.0             # training: each item turned about +y by up to this many degrees (0: the paper)
   shape_frames: first          # a training item's shape: first (frame 0, the paper) | all (a random frame; needs
                                # dataset.preprocess.sdf_all_frames=true)
 dataset:

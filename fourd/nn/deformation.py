@@ -44,7 +44,7 @@ from fourd.ops.parts import part_motion_statistics, part_rigid_motion, refine_pa
 from fourd.ops.rotations import axis_angle_to_quaternion, matrix_to_quaternion, quaternion_to_axis_angle
 from fourd.ops.triplane import sample_planes
 
-__all__ = ["DeformationNet", "Rig", "part_centers", "correspondence_loss", "kmeans_centers", "keyframe_weights"]
+__all__ = ["DeformationNet", "Rig", "part_centers", "correspondence_loss", "correspondence_distances", "kmeans_centers", "keyframe_weights"]
 
 
 class Rig(NamedTuple):
@@ -176,6 +176,15 @@ def part_centers(vertices: Tensor, weights: Tensor, *, eps: float = 1e-8) -> Ten
     return weighted_part_mean(vertices[:, None], weights, eps=eps)[:, 0]
 
 
+def correspondence_distances(pred: Tensor, target: Tensor, *, order: float = 2) -> Tensor:
+    """``||pred - target||_order`` per batch item, frame and vertex: (B, T, N, 3) twice -> (B, T, N)."""
+    if pred.ndim != 4 or pred.shape[-1] != 3:
+        raise ValueError(f"pred must have shape (B, T, N, 3), got {tuple(pred.shape)}")
+    if target.shape != pred.shape:
+        raise ValueError(f"target must have the shape of pred {tuple(pred.shape)}, got {tuple(target.shape)}")
+    return torch.linalg.vector_norm(pred - target, ord=order, dim=-1)
+
+
 def correspondence_loss(pred: Tensor, target: Tensor, *, order: float = 2) -> Tensor:
     """Paper Eq. 4: mean over batch, frames and vertices of ``||pred - target||_order``.
 
@@ -186,11 +195,7 @@ def correspondence_loss(pred: Tensor, target: Tensor, *, order: float = 2) -> Te
     Returns:
         scalar.
     """
-    if pred.ndim != 4 or pred.shape[-1] != 3:
-        raise ValueError(f"pred must have shape (B, T, N, 3), got {tuple(pred.shape)}")
-    if target.shape != pred.shape:
-        raise ValueError(f"target must have the shape of pred {tuple(pred.shape)}, got {tuple(target.shape)}")
-    return torch.linalg.vector_norm(pred - target, ord=order, dim=-1).mean()
+    return correspondence_distances(pred, target, order=order).mean()
 
 
 class DeformationNet(nn.Module):

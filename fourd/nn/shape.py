@@ -261,7 +261,10 @@ class SDFNet(nn.Module):
 
     def encode(self, vertices: Tensor) -> Tensor:
         """Shape feature s: vertices (B, N, 3) float -> (B, D). Variational: a sample in training, the mean in eval."""
-        mean, logvar = self.encode_distribution(vertices)
+        return self._sample(*self.encode_distribution(vertices))
+
+    def _sample(self, mean: Tensor, logvar: Tensor | None) -> Tensor:
+        """s from the encoder's distribution: a reparameterised sample in training when variational, else the mean."""
         if logvar is None or not self.training:
             return mean
         return mean + torch.randn_like(mean) * (0.5 * logvar).exp()
@@ -291,10 +294,7 @@ class SDFNet(nn.Module):
         self._check_points("vertices", vertices)
         encoded = self.encoder(vertices)
         mean, logvar = self._distribution(encoded)
-        if logvar is not None and self.training:
-            latent = mean + torch.randn_like(mean) * (0.5 * logvar).exp()
-        else:
-            latent = mean
+        latent = self._sample(mean, logvar)
         planes = self.decode_planes(latent)
         if bypass:
             if not 0 < bypass <= query.shape[1]:

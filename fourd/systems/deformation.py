@@ -7,7 +7,8 @@ from typing import Callable, Dict, Optional
 
 import torch
 
-from fourd.nn.deformation import DeformationNet, correspondence_loss
+from fourd.nn.deformation import DeformationNet, correspondence_distances
+from fourd.ops.augment import apply_linear, random_mirror_yaw
 from fourd.ops.lbs import part_rigid_residual
 from fourd.ops.parts import part_rigid_motion
 from fourd.systems.base import BaseModule
@@ -59,13 +60,18 @@ class DeformationModule(BaseModule):
         input_key: batch key the motion encoder reads: "vertices", or "input_points" (completion: the motion comes
             from the noisy point tracks; skinning weights and centres still come from the clean frame-0 vertices,
             as at inference they come from the frame-0 mesh).
+        augment_mirror: in training, the probability that a sequence is replaced by its left-right mirror image
+            (x -> -x in the normalised frame, every frame and the motion points with it). 0 = off, the paper.
+        augment_yaw: in training, each sequence turned about the vertical axis by an angle uniform in
+            [-augment_yaw, augment_yaw] degrees (0 = off, the paper). `fourd.ops.augment`.
     """
 
     monitor = "val/correspondence"
 
     def __init__(self, net: DeformationNet, *, optimizer: Callable, scheduler: Optional[Callable] = None,
                  norm_order: float = 2, usage_weight: float = 0.0, part_rigid_weight: float = 0.0,
-                 item_scale: str = "none", item_scale_floor: float = 0.005, input_key: str = "vertices"):
+                 item_scale: str = "none", item_scale_floor: float = 0.005, input_key: str = "vertices",
+                 augment_mirror: float = 0.0, augment_yaw: float = 0.0):
         super().__init__(optimizer=optimizer, scheduler=scheduler)
         self.net = net
         self.norm_order = norm_order
@@ -83,6 +89,24 @@ class DeformationModule(BaseModule):
         if input_key not in ("vertices", "input_points"):
             raise ValueError(f"model.input_key must be 'vertices' or 'input_points', got {input_key!r}")
         self.input_key = input_key
+        if not 0 <= augment_mirror <= 1:
+            raise ValueError(f"model.augment_mirror must be in [0, 1], got {augment_mirror}")
+        if not 0 <= augment_yaw <= 180:
+            raise ValueError(f"model.augment_yaw must be in [0, 180] degrees, got {augment_yaw}")
+        self.augment_mirror, self.augment_yaw = float(augment_mirror), float(augment_yaw)
+
+    def augmented(self, batch: Dict[str, torch.Tensor]) -> Dict[str, torch.Tensor]:
+        """In training with ``augment_mirror`` / ``augment_yaw``: a copy of the batch whose vertex tracks (and
+        motion points) are each moved by the sequence's own random mirror and turn; else the batch itself."""
+        if not (self.training and (self.augment_mirror > 0 or self.augment_yaw > 0)):
+            return batch
+        v = batch["vertices"]
+        maps = random_mirror_yaw(v.shape[0], mirror_prob=self.augment_mirror, yaw_degrees=self.augment_yaw,
+                                 device=v.device, dtype=v.dtype)
+        moved = dict(batch)
+        for key in {"vertices", self.input_key}:
+            moved[key] = apply_linear(maps, batch[key])
+        return moved
 
     def forward_batch(self, batch: Dict[str, torch.Tensor]) -> Dict[str, torch.Tensor]:
         """The deformation net on a batch, the motion encoded from ``batch[input_key]`` (the rig always comes from
@@ -91,15 +115,16 @@ class DeformationModule(BaseModule):
         return self.net(batch["vertices"], batch["times"], motion_points=motion_points)
 
     def losses(self, batch: Dict[str, torch.Tensor]) -> Dict[str, torch.Tensor]:
+        batch = self.augmented(batch)
         out = self.forward_batch(batch)
+        dist = correspondence_distances(out["vertices"], batch["vertices"], order=self.norm_order)  # (B, T, N)
         if self.item_scale == "articulation":
-            per_item = torch.linalg.vector_norm(out["vertices"] - batch["vertices"], ord=self.norm_order, dim=-1)
             scale = articulation_scale(batch["vertices"]).clamp_min(self.item_scale_floor)
-            loss = (per_item.mean((1, 2)) / scale).mean()
+            loss = (dist.mean((1, 2)) / scale).mean()
         else:
-            loss = correspondence_loss(out["vertices"], batch["vertices"], order=self.norm_order)
+            loss = dist.mean()  # Eq. 4
         with torch.no_grad():  # mean L2 distance of the predicted vertex tracks, whatever the loss's norm
-            err = (out["vertices"] - batch["vertices"]).norm(dim=-1).mean()
+            err = dist.mean() if self.norm_order == 2 else (out["vertices"] - batch["vertices"]).norm(dim=-1).mean()
         parts = {"correspondence": err}
         if self.usage_weight > 0:
             parts["usage_kl"] = part_usage_kl(out["weights"])

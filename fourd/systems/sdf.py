@@ -10,6 +10,7 @@ import torch
 import torch.nn.functional as F
 
 from fourd.nn.shape import SDFNet
+from fourd.ops.augment import apply_linear, random_mirror_yaw
 from fourd.systems.base import BaseModule
 
 
@@ -42,6 +43,10 @@ class SDFModule(BaseModule):
             relative to the encoder planes' mean square, while the bypass is on (the encoder still gets its gradient
             through the auto-encoder's input: planes that compress well); 0 = the auto-encoder learns from the SDF
             loss alone.
+        augment_mirror: in training, the probability that an item is replaced by its left-right mirror image
+            (x -> -x in the normalised frame, its SDF samples with it; distances unchanged). 0 = off, the paper.
+        augment_yaw: in training, each item turned about the vertical axis by an angle uniform in
+            [-augment_yaw, augment_yaw] degrees (0 = off, the paper). `fourd.ops.augment`.
     """
 
     monitor = "val/sdf_l1"
@@ -50,7 +55,7 @@ class SDFModule(BaseModule):
                  clamp: Optional[float] = None, kl_weight: float = 0.0, eikonal_weight: float = 0.0,
                  sign_weight: float = 0.0, sign_temperature: float = 0.01, input_key: str = "vertices",
                  shape_frames: str = "first", bypass_share: float = 0.0, bypass_epochs: int = 0,
-                 plane_weight: float = 0.0):
+                 plane_weight: float = 0.0, augment_mirror: float = 0.0, augment_yaw: float = 0.0):
         super().__init__(optimizer=optimizer, scheduler=scheduler)
         self.net = net
         self.clamp = clamp
@@ -77,6 +82,11 @@ class SDFModule(BaseModule):
         self.bypass_share = float(bypass_share)
         self.bypass_epochs = int(bypass_epochs)
         self.plane_weight = float(plane_weight)
+        if not 0 <= augment_mirror <= 1:
+            raise ValueError(f"model.augment_mirror must be in [0, 1], got {augment_mirror}")
+        if not 0 <= augment_yaw <= 180:
+            raise ValueError(f"model.augment_yaw must be in [0, 180] degrees, got {augment_yaw}")
+        self.augment_mirror, self.augment_yaw = float(augment_mirror), float(augment_yaw)
         #: epochs done, for a training loop without a Trainer (benchmarks/stage1_screen.py sets it every step);
         #: None: the attached Trainer's step count says
         self.loop_epoch: Optional[float] = None
@@ -121,8 +131,18 @@ class SDFModule(BaseModule):
             frames = torch.zeros_like(rows)
         return inputs[rows, frames], query[rows, frames], target[rows, frames]
 
+    def augmented(self, inputs: torch.Tensor, query: torch.Tensor):
+        """In training with ``augment_mirror`` / ``augment_yaw``: the encoder input (B, V, 3) and SDF points
+        (B, P, 3), each item moved by its own random mirror and turn (the distances stay); else both unchanged."""
+        if not (self.training and (self.augment_mirror > 0 or self.augment_yaw > 0)):
+            return inputs, query
+        maps = random_mirror_yaw(inputs.shape[0], mirror_prob=self.augment_mirror, yaw_degrees=self.augment_yaw,
+                                 device=inputs.device, dtype=inputs.dtype)
+        return apply_linear(maps, inputs), apply_linear(maps, query)
+
     def losses(self, batch: Dict[str, torch.Tensor]) -> Dict[str, torch.Tensor]:
         v0, query, target = self.shapes(batch)  # (B, V, 3), (B, P, 3), (B, P)
+        v0, query = self.augmented(v0, query)
         need_grad = self.eikonal_weight > 0 and torch.is_grad_enabled()
         if need_grad:
             query = query.clone().requires_grad_(True)
