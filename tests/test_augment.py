@@ -150,3 +150,12 @@ def test_paper_configs_have_no_augmentation(compose):
     for model in ("sdf", "deformation"):
         cfg = compose("train", [f"model={model}"])
         assert (cfg.model.augment_mirror, cfg.model.augment_yaw) == (0.0, 0.0)
+
+
+def test_quickstart_deformation_mirrors_its_training_sequences(compose):
+    import hydra
+
+    cfg = compose("train", ["experiment=quickstart_deformation"])
+    module = hydra.utils.instantiate(cfg.model)
+    assert (module.augment_mirror, module.augment_yaw) == (0.5, 0.0)
+    assert module.net.skinning_temperature == 0.5

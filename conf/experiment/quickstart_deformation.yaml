@@ -11,6 +11,10 @@ model:
     motion_code: rigid_keyframes  # each part's Kabsch motion at 16 keyframes: correspondence 0.011 against the learned
     keyframes: 16                 # code's 0.056 (3 seeds, README "The closed-form motion code"); only the rig learns
     latent_dim: 96                # 6 * keyframes
+    skinning_temperature: 0.5     # a sharper skinning softmax; with augment_mirror below, first 12 test items: in-place
+                                  # 0.410 +- 0.006 x still against 0.443 +- 0.007, correspondence 0.0093 +- 0.0002
+                                  # against 0.0098 +- 0.0004; 16 spread: in-place 0.289 +- 0.006 against 0.321 +- 0.013;
+                                  # 3 seeds at the quickstart's 100 epochs (README "Session 11")
     skinning_prior: none          # the k-means prior clusters whichever point set it is given, so a subsample and its
                                   # full mesh get different parts: the code of one then moves the wrong parts of the other
     code_sweeps: 2                # the parts' motions refitted to their blend (fourd/ops/parts.py refine_part_motion);
@@ -18,6 +22,7 @@ model:
                                   # 0.0002, in-place 0.44 +- 0.01 against 0.59 +- 0.02 x still, 3 seeds at the quickstart's
                                   # 100 epochs (README "The rig holds the articulation back")
   usage_weight: 0.01              # keeps parts in use: code_sweeps without it collapsed the rig to 3 parts
+  augment_mirror: 0.5             # half the training sequences mirrored left-right (fourd/ops/augment.py)
   optimizer:
     lr: 5.0e-4
   scheduler:
