@@ -44,7 +44,8 @@ from fourd.ops.parts import part_motion_statistics, part_rigid_motion, refine_pa
 from fourd.ops.rotations import axis_angle_to_quaternion, matrix_to_quaternion, quaternion_to_axis_angle
 from fourd.ops.triplane import sample_planes
 
-__all__ = ["DeformationNet", "Rig", "part_centers", "correspondence_loss", "correspondence_distances", "kmeans_centers", "keyframe_weights"]
+__all__ = ["DeformationNet", "Rig", "part_centers", "correspondence_loss", "correspondence_distances", "kmeans_centers",
+           "keyframe_weights"]
 
 
 class Rig(NamedTuple):

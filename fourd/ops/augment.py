@@ -14,7 +14,18 @@ from typing import Optional
 import torch
 from torch import Tensor
 
-__all__ = ["random_mirror_yaw", "apply_linear"]
+__all__ = ["check_mirror_yaw", "random_mirror_yaw", "apply_linear"]
+
+
+def check_mirror_yaw(mirror_prob: float, yaw_degrees: float, *,
+                     names: tuple[str, str] = ("mirror_prob", "yaw_degrees")) -> tuple[float, float]:
+    """The two options as floats, or a ValueError naming the bad one (``names``: how the caller's config calls them):
+    a probability in [0, 1], and a largest turn in [0, 180] degrees."""
+    if not 0.0 <= mirror_prob <= 1.0:
+        raise ValueError(f"{names[0]} must be in [0, 1], got {mirror_prob}")
+    if not 0.0 <= yaw_degrees <= 180.0:
+        raise ValueError(f"{names[1]} must be in [0, 180] degrees, got {yaw_degrees}")
+    return float(mirror_prob), float(yaw_degrees)
 
 
 def random_mirror_yaw(batch: int, *, mirror_prob: float = 0.0, yaw_degrees: float = 0.0,
@@ -22,10 +33,7 @@ def random_mirror_yaw(batch: int, *, mirror_prob: float = 0.0, yaw_degrees: floa
                       dtype: torch.dtype = torch.float32) -> Tensor:
     """(batch, 3, 3) maps ``R_y(theta) @ diag(s, 1, 1)``: s = -1 with probability ``mirror_prob`` (else 1), theta
     uniform in [-yaw_degrees, yaw_degrees] (degrees). Both 0: identities."""
-    if not 0.0 <= mirror_prob <= 1.0:
-        raise ValueError(f"mirror_prob must be in [0, 1], got {mirror_prob}")
-    if not 0.0 <= yaw_degrees <= 180.0:
-        raise ValueError(f"yaw_degrees must be in [0, 180], got {yaw_degrees}")
+    check_mirror_yaw(mirror_prob, yaw_degrees)
     u = torch.rand(batch, 2, generator=generator, dtype=torch.float64)
     sign = torch.where(u[:, 0] < mirror_prob, -1.0, 1.0)
     theta = (2.0 * u[:, 1] - 1.0) * math.radians(yaw_degrees)

@@ -8,7 +8,7 @@ from typing import Callable, Dict, Optional
 import torch
 
 from fourd.nn.deformation import DeformationNet, correspondence_distances
-from fourd.ops.augment import apply_linear, random_mirror_yaw
+from fourd.ops.augment import apply_linear, check_mirror_yaw, random_mirror_yaw
 from fourd.ops.lbs import part_rigid_residual
 from fourd.ops.parts import part_rigid_motion
 from fourd.systems.base import BaseModule
@@ -89,11 +89,8 @@ class DeformationModule(BaseModule):
         if input_key not in ("vertices", "input_points"):
             raise ValueError(f"model.input_key must be 'vertices' or 'input_points', got {input_key!r}")
         self.input_key = input_key
-        if not 0 <= augment_mirror <= 1:
-            raise ValueError(f"model.augment_mirror must be in [0, 1], got {augment_mirror}")
-        if not 0 <= augment_yaw <= 180:
-            raise ValueError(f"model.augment_yaw must be in [0, 180] degrees, got {augment_yaw}")
-        self.augment_mirror, self.augment_yaw = float(augment_mirror), float(augment_yaw)
+        self.augment_mirror, self.augment_yaw = check_mirror_yaw(
+            augment_mirror, augment_yaw, names=("model.augment_mirror", "model.augment_yaw"))
 
     def augmented(self, batch: Dict[str, torch.Tensor]) -> Dict[str, torch.Tensor]:
         """In training with ``augment_mirror`` / ``augment_yaw``: a copy of the batch whose vertex tracks (and

@@ -10,7 +10,7 @@ import torch
 import torch.nn.functional as F
 
 from fourd.nn.shape import SDFNet
-from fourd.ops.augment import apply_linear, random_mirror_yaw
+from fourd.ops.augment import apply_linear, check_mirror_yaw, random_mirror_yaw
 from fourd.systems.base import BaseModule
 
 
@@ -82,11 +82,8 @@ class SDFModule(BaseModule):
         self.bypass_share = float(bypass_share)
         self.bypass_epochs = int(bypass_epochs)
         self.plane_weight = float(plane_weight)
-        if not 0 <= augment_mirror <= 1:
-            raise ValueError(f"model.augment_mirror must be in [0, 1], got {augment_mirror}")
-        if not 0 <= augment_yaw <= 180:
-            raise ValueError(f"model.augment_yaw must be in [0, 180] degrees, got {augment_yaw}")
-        self.augment_mirror, self.augment_yaw = float(augment_mirror), float(augment_yaw)
+        self.augment_mirror, self.augment_yaw = check_mirror_yaw(
+            augment_mirror, augment_yaw, names=("model.augment_mirror", "model.augment_yaw"))
         #: epochs done, for a training loop without a Trainer (benchmarks/stage1_screen.py sets it every step);
         #: None: the attached Trainer's step count says
         self.loop_epoch: Optional[float] = None
