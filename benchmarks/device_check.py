@@ -35,7 +35,7 @@ TINY_NET = ["model.net.plane_channels=8", "model.net.plane_resolution=8", "model
 TINY = {
     "sdf": TINY_NET + ["model.net.latent_dim=16", "model.net.ae_channels=[16]", "model.net.decoder_layers=2",
                        "model.net.decoder_hidden=16"],
-    "deformation": TINY_NET + ["model.net.num_parts=4", "model.net.latent_dim=8",
+    "deformation": TINY_NET + ["model.net.num_parts=4", "model.net.motion.latent_dim=8",
                                "model.net.classifier_hidden=[16]"],
     "diffusion": ["model.prior.width=32",
                   "model.prior.depth=2", "model.prior.heads=2", "model.sampler.steps=4"],

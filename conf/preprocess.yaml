@@ -1,4 +1,4 @@
-# Root of `python -m fourd.data.preprocess`: generate (synthetic data only, when its folder is empty),
+# Root of `python -m fourd.pipeline.preprocess`: generate (synthetic data only, when its folder is empty),
 # preprocess into the cache, write the split and a preview strip into the run folder.
 defaults:
   - preprocess_schema

@@ -9,8 +9,7 @@ output_dir: outputs
 dataset: synthetic
 # which checkpoint of each stage the later stages read: best (the stage's validation monitor) | last
 use_checkpoint:
-  sdf: last          # val/sdf_l1 (L1 over mostly far-off points) ranks fields poorly: with the 8x8 grid the last
-                     # beat the best on all 4 runs, IoU 0.582 +- 0.029 against 0.510 +- 0.047 (README)
+  sdf: last          # val/sdf_l1 (L1 over mostly far-off points) ranks fields poorly (see docs/options.md)
   deformation: best
   diffusion: best
   diffusion_conditional: best

@@ -29,6 +29,8 @@ ALLOWED_TARGETS = {
     "fourd.systems.diffusion.LatentDiffusionModule",
     "fourd.nn.shape.SDFNet",
     "fourd.nn.deformation.DeformationNet",
+    "fourd.nn.motion.learned.LearnedMotion",
+    "fourd.nn.motion.keyframes.KeyframeMotion",
     "fourd.nn.prior.PriorTransformer",
     "fourd.nn.condition.PointCloudEncoder",
     "fourd.diffusion.GaussianDiffusion",

@@ -68,8 +68,6 @@ class PreprocessConfig:
     num_uniform: int = 200_000
     num_surface: int = 100_000
     surface_noise_std: List[float] = field(default_factory=lambda: [0.01, 0.001])
-    #: SDF samples for every frame instead of frame 0 only
-    sdf_all_frames: bool = False
     #: surface points of frame 0, the condition of point-cloud-conditional generation
     num_condition_points: int = 2048
     #: completion inputs: the same surface points tracked over every frame, plus Gaussian noise
@@ -297,7 +295,7 @@ FOURD_TRAINER_KEYS = ("max_epochs", "max_steps", "val_every_n_epochs", "last_eve
 
 @dataclass
 class PreprocessRunConfig:
-    """Root of ``python -m fourd.data.preprocess``."""
+    """Root of ``python -m fourd.pipeline.preprocess``."""
 
     dataset: DatasetConfig = field(default_factory=DatasetConfig)
     #: write a PNG strip of this many sequences into the run folder (0: none)

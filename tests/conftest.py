@@ -74,12 +74,12 @@ def write_mesh_folder_dataset(root: Path, count: int = 6, T: int = 18) -> Path:
 
 
 def preprocess_cli(args, cwd_run: Path, timeout: float = 180):
-    """``python -m fourd.data.preprocess <args>`` in a subprocess (the user's path), run folder under ``cwd_run``."""
+    """``python -m fourd.pipeline.preprocess <args>`` in a subprocess (the user's path), run folder under ``cwd_run``."""
     import os
     import subprocess
     import sys
 
-    cmd = [sys.executable, "-m", "fourd.data.preprocess", *map(str, args), "preview_sequences=0",
+    cmd = [sys.executable, "-m", "fourd.pipeline.preprocess", *map(str, args), "preview_sequences=0",
            f"hydra.run.dir={cwd_run}"]
     env = {**os.environ, "OMP_NUM_THREADS": "1", "HYDRA_FULL_ERROR": "0"}
     return subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=timeout, env=env)
@@ -151,13 +151,17 @@ def compose():
 # ------------------------------------------------------------------------------------------ trained tiny stages
 TINY_NET = [
     "model.net.plane_channels=8", "model.net.plane_resolution=8", "model.net.encoder_hidden=16",
-    "model.net.encoder_blocks=2", "model.net.encoder_unet=false", "model.net.decoder_layers=3",
-    "model.net.decoder_hidden=32",
+    "model.net.encoder_blocks=2", "model.net.encoder_unet=false",
 ]
-TINY_SDF = TINY_NET + ["model.net.latent_dim=16", "model.net.ae_channels=[16]", "callbacks.sdf_meshes.resolution=16",
+TINY_SDF = TINY_NET + ["model.net.latent_dim=16", "model.net.ae_channels=[16]", "model.net.decoder_layers=3",
+                       "model.net.decoder_hidden=32", "callbacks.sdf_meshes.resolution=16",
                        "callbacks.sdf_meshes.every_n_epochs=1", "callbacks.sdf_meshes.chamfer_points=500"]
-TINY_DEFORMATION = TINY_NET + ["model.net.num_parts=4", "model.net.latent_dim=8", "model.net.classifier_hidden=[16]",
-                               "callbacks.deformation_pictures.every_n_epochs=1"]
+TINY_DEFORMATION = TINY_NET + ["model.net.num_parts=4", "model.net.classifier_hidden=[16]",
+                               "model.net.motion.latent_dim=8", "model.net.motion.decoder_layers=3",
+                               "model.net.motion.decoder_hidden=32", "callbacks.deformation_pictures.every_n_epochs=1"]
+#: the closed-form keyframe code at tiny size, in place of the learned code's settings of TINY_DEFORMATION
+TINY_KEYFRAMES = TINY_NET + ["model.net.num_parts=4", "model.net.classifier_hidden=[16]", "motion=keyframes",
+                             "model.net.motion.keyframes=3", "callbacks.deformation_pictures.every_n_epochs=1"]
 TINY_DIFFUSION = ["model.prior.width=32",
                   "model.prior.depth=2", "model.prior.heads=2", "model.condition_encoder.out_dim=16",
                   "model.condition_encoder.num_tokens=4", "model.condition_encoder.hidden=16",

@@ -17,7 +17,7 @@ from omegaconf import OmegaConf
 from conftest import CONF_DIR, TINY_DIFFUSION, TINY_SDF
 from fourd.checkpoints import ALLOWED_TARGETS, CheckpointError, check_targets, checkpoint_file, read_checkpoint
 from fourd.pipeline.commands import run_command
-from fourd.pipeline.stage1 import Stage1
+from fourd.stage1 import Stage1
 from fourd.pipeline.training import train
 from fourd.systems.diffusion import LatentDiffusionModule
 from fourd.systems.sdf import SDFModule
@@ -252,7 +252,7 @@ def test_lightning_load_from_checkpoint_restores_each_system(tiny_checkpoints):
 
 
 def test_systems_and_data_import_neither_io_nor_eval():
-    """Pictures and mesh metrics are callbacks (fourd.io.callbacks, fourd.eval.callbacks): the LightningModules and
+    """Pictures and mesh metrics are callbacks (fourd.callbacks): the LightningModules and
     the datamodule only wire networks, losses and data."""
     code = ("import sys, fourd.systems.sdf, fourd.systems.deformation, fourd.systems.diffusion, fourd.data.datamodule;"
             "print(sorted(m for m in sys.modules if m.startswith(('fourd.io', 'fourd.eval'))))")
@@ -263,7 +263,7 @@ def test_systems_and_data_import_neither_io_nor_eval():
 def test_callbacks_draw_only_when_due():
     from types import SimpleNamespace
 
-    from fourd.io.callbacks import drawing_epoch
+    from fourd.callbacks.drawing import drawing_epoch
 
     def trainer(epoch, sanity=False, fast=False):
         return SimpleNamespace(current_epoch=epoch, sanity_checking=sanity, fast_dev_run=fast)

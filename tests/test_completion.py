@@ -10,11 +10,11 @@ import pytest
 import torch
 
 from conftest import CONF_DIR, TINY_DEFORMATION, TINY_SDF, tiny_train_overrides
-from fourd.eval.metrics import completion_metrics
+from fourd.eval.reconstruction import completion_metrics
 from fourd.ops.lbs import linear_blend_skinning
 from fourd.pipeline import complete as complete_mod
 from fourd.pipeline.complete import EmptySurfaceError, complete, evaluate_completion, summarize_rows
-from fourd.pipeline.stage1 import Stage1
+from fourd.stage1 import Stage1
 from fourd.systems.deformation import DeformationModule
 from fourd.systems.sdf import SDFModule
 
@@ -89,8 +89,8 @@ def test_complete_one_mesh_skinned_over_time(completion_stage1):
     np.testing.assert_allclose(seq.vertices, lbs.numpy(), atol=1e-5)
     # the motion is encoded as in training (DeformationModule.forward_batch): centres of the frame-0 mesh
     net = s["stage1"].deformation
-    centers = net.part_centers(v0, net.skinning_weights(v0))
-    np.testing.assert_allclose(out["motion"], net.encode_motion(pts[None], centers)[0].numpy(), atol=1e-5)
+    rig = net.rig(v0)
+    np.testing.assert_allclose(out["motion"], net.encode(pts[None], rig, same_points=False)[0].numpy(), atol=1e-5)
     # frames at chosen times are the matching frames of the full sequence (per-time decoding)
     times = torch.linspace(0, 1, T)
     sub = complete(s["stage1"], pts, resolution=RES, times=times[[0, T - 1]])

@@ -107,7 +107,7 @@ def test_callback_groups_fill_the_monitor_and_run_folder(compose, tmp_path):
     quiet = build_callbacks(compose("train", ["trainer.progress_bar=false"]), tmp_path, "m")
     assert not any(isinstance(cb, RichProgressBar) for cb in quiet)
     only = build_callbacks(compose("train", ["callbacks=none"]), tmp_path, "m")  # the model's own callbacks stay
-    from fourd.eval.callbacks import SDFMeshes
+    from fourd.callbacks.meshes import SDFMeshes
 
     assert len(only) == 2 and isinstance(only[0], SDFMeshes) and only[1].filename == "last"
     with pytest.raises(ValueError, match="callbacks.bad"):

@@ -1,4 +1,4 @@
-"""Real dataset layouts and damaged inputs through the command line a user runs (`python -m fourd.data.preprocess`),
+"""Real dataset layouts and damaged inputs through the command line a user runs (`python -m fourd.pipeline.preprocess`),
 each in a subprocess with a timeout: the message names the file or key, and the other sequences are still processed."""
 
 import json

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from functools import partial
 
 import numpy as np
 import pytest
@@ -13,12 +14,13 @@ from torch import nn
 
 from fourd.data.formats import MeshSequence, read_anime
 from fourd.nn.deformation import DeformationNet
+from fourd.nn.motion import LearnedMotion
 from fourd.nn.shape import SDFNet
 from fourd.ops.extract import extract_mesh
 from fourd.pipeline.commands import run_command
 from fourd.pipeline.generate import generate
 from fourd.pipeline.retarget import denormalise, normalise_mesh, retarget
-from fourd.pipeline.stage1 import Stage1
+from fourd.stage1 import Stage1
 from fourd.systems.deformation import DeformationModule
 from fourd.systems.diffusion import LatentDiffusionModule
 from fourd.systems.sdf import SDFModule
@@ -48,9 +50,9 @@ class SphereSDF(nn.Module):
 
 def tiny_deformation_net(seed: int = 0, init_scale: float = 0.05) -> DeformationNet:
     torch.manual_seed(seed)
-    return DeformationNet(num_parts=4, latent_dim=8, plane_channels=8, plane_resolution=8, encoder_hidden=16,
-                          encoder_blocks=2, encoder_unet=False, decoder_layers=3, decoder_hidden=32,
-                          classifier_hidden=[16], init_scale=init_scale).eval().requires_grad_(False)
+    motion = partial(LearnedMotion, latent_dim=8, decoder_layers=3, decoder_hidden=32, init_scale=init_scale)
+    return DeformationNet(num_parts=4, plane_channels=8, plane_resolution=8, encoder_hidden=16, encoder_blocks=2,
+                          encoder_unet=False, classifier_hidden=[16], motion=motion).eval().requires_grad_(False)
 
 
 @pytest.fixture(scope="module")
@@ -185,7 +187,7 @@ def test_retarget_user_obj_keeps_vertices_faces_and_frame(tmp_path):
     np.testing.assert_array_equal(out.faces, f)
     np.testing.assert_allclose(out.vertices, np.broadcast_to(v, out.vertices.shape), atol=1e-4)
     # a pure translation of 0.1 in the network's cube is 0.1 / scale in the user's coordinates
-    net.transform_decoder.out.bias.data[:3] = torch.tensor([0.1, 0.0, 0.0])
+    net.motion.decoder.out.bias.data[:3] = torch.tensor([0.1, 0.0, 0.0])
     out = retarget(Stage1(None, net), shape_source=path, motion_source=motion, num_frames=3)
     scale = 0.9 / 7.0
     np.testing.assert_allclose(out.vertices - v, np.broadcast_to([0.1 / scale, 0, 0], out.vertices.shape), atol=1e-3)

@@ -1,4 +1,4 @@
-"""fourd.eval.metrics against slow, obviously-right references and hand-worked examples."""
+"""fourd.eval.metrics, reconstruction and tables against slow, obviously-right references and hand-worked examples."""
 
 from __future__ import annotations
 
@@ -11,6 +11,8 @@ import trimesh
 
 from fourd.data.formats import MeshSequence
 from fourd.eval import metrics as M
+from fourd.eval import reconstruction as rec
+from fourd.eval import tables
 from fourd.ops.mesh_sdf import mesh_signed_distance, winding_number
 
 # ----------------------------------------------------------------------------------------------------------
@@ -397,10 +399,10 @@ def test_iou_from_mesh_hand_worked():
     # predicted inside: points 0, 1, 4; gt occupancy below: points 0, 2, 4
     occ = np.array([True, False, True, False, True])
     # intersection {0, 4} = 2, union {0, 1, 2, 4} = 4 -> 0.5
-    assert M.iou_from_mesh(box.vertices, box.faces, points, occ) == pytest.approx(0.5)
-    assert M.iou_from_mesh(box.vertices, box.faces, points[3:4], np.array([False])) == 1.0
+    assert rec.iou_from_mesh(box.vertices, box.faces, points, occ) == pytest.approx(0.5)
+    assert rec.iou_from_mesh(box.vertices, box.faces, points[3:4], np.array([False])) == 1.0
     with pytest.raises(ValueError, match="occupancy"):
-        M.iou_from_mesh(box.vertices, box.faces, points, occ[:3])
+        rec.iou_from_mesh(box.vertices, box.faces, points, occ[:3])
 
 
 @pytest.mark.parametrize("P,Q", [(1, 1), (13, 7), (40, 55)])
@@ -410,8 +412,8 @@ def test_chamfer_l1_matches_naive(P, Q):
     b = rng.normal(size=(Q, 3))
     acc = np.mean([min(np.linalg.norm(ai - bj) for bj in b) for ai in a])
     comp = np.mean([min(np.linalg.norm(ai - bj) for ai in a) for bj in b])
-    assert M.chamfer_l1(a, b) == pytest.approx(0.5 * (acc + comp), rel=1e-10)
-    assert M.chamfer_l1(a[::-1], b[::-1]) == pytest.approx(M.chamfer_l1(a, b), rel=1e-12)
+    assert rec.chamfer_l1(a, b) == pytest.approx(0.5 * (acc + comp), rel=1e-10)
+    assert rec.chamfer_l1(a[::-1], b[::-1]) == pytest.approx(rec.chamfer_l1(a, b), rel=1e-12)
 
 
 def test_correspondence_error_nearest_vertex_matches_naive():
@@ -423,7 +425,7 @@ def test_correspondence_error_nearest_vertex_matches_naive():
     match = [min(range(Mv), key=lambda m: np.linalg.norm(pred[0, n] - gt[0, m])) for n in range(N)]
     for t in range(T):
         ref.append(np.mean([np.linalg.norm(pred[t, n] - gt[t, match[n]]) for n in range(N)]))
-    np.testing.assert_allclose(M.correspondence_error(pred, gt), ref, rtol=1e-12)
+    np.testing.assert_allclose(rec.correspondence_error(pred, gt), ref, rtol=1e-12)
 
 
 def naive_closest_point(p: np.ndarray, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -468,13 +470,13 @@ def test_correspondence_error_surface_points_follow_affine_motion():
     A, b = _affine_frames(4, rng)
     gt = np.einsum("tij,nj->tni", A, v0) + b[:, None]
     pred = np.einsum("tij,nj->tni", A, p0) + b[:, None]
-    err = M.correspondence_error(pred, gt, f)
+    err = rec.correspondence_error(pred, gt, f)
     closest = np.stack([naive_closest_point(p, v0, f) for p in p0])
     expected = [np.linalg.norm((p0 - closest) @ A[t].T, axis=-1).mean() for t in range(4)]
     np.testing.assert_allclose(err, expected, rtol=1e-6, atol=1e-9)
     np.testing.assert_allclose(err[0], np.abs(mesh_signed_distance(v0, f, p0)).mean(), rtol=1e-5)
     # a prediction that equals the ground-truth vertices has zero error in every frame
-    np.testing.assert_allclose(M.correspondence_error(gt, gt, f), 0.0, atol=1e-12)
+    np.testing.assert_allclose(rec.correspondence_error(gt, gt, f), 0.0, atol=1e-12)
 
 
 def _sphere_sequence(radius, T, shifts):
@@ -491,7 +493,7 @@ def test_completion_metrics_on_spheres():
     gt = _sphere_sequence(0.33, T, shifts)
     q = rng.uniform(-0.5, 0.5, size=(T, 20_000, 3))
     occ = np.stack([winding_number(gt.vertices[t], gt.faces, q[t]) > 0.5 for t in range(T)])
-    out = M.completion_metrics(pred, gt, q, occ, num_surface_points=20_000, rng=rng)
+    out = rec.completion_metrics(pred, gt, q, occ, num_surface_points=20_000, rng=rng)
     assert len(out["iou_per_frame"]) == T and len(out["chamfer_l1_per_frame"]) == T
     # volumes of scaled copies: IoU = (0.3 / 0.33)^3 = 0.7513, binomial noise ~0.01
     assert out["iou"] == pytest.approx((0.3 / 0.33) ** 3, abs=0.03)
@@ -499,13 +501,13 @@ def test_completion_metrics_on_spheres():
     assert out["chamfer_l1"] == pytest.approx(0.03, abs=0.003)
     assert out["iou"] == pytest.approx(np.mean(out["iou_per_frame"]))
 
-    same = M.completion_metrics(gt, gt, q, occ, num_surface_points=20_000, rng=rng)
+    same = rec.completion_metrics(gt, gt, q, occ, num_surface_points=20_000, rng=rng)
     assert same["iou"] == 1.0
     assert same["chamfer_l1"] < 0.006  # sampling spacing only
     assert same["correspondence"] == pytest.approx(0.0, abs=1e-7)
 
     with pytest.raises(ValueError, match="occupancy must be"):
-        M.completion_metrics(pred, gt, q, occ[:, :10], num_surface_points=10)
+        rec.completion_metrics(pred, gt, q, occ[:, :10], num_surface_points=10)
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -514,22 +516,22 @@ def test_completion_metrics_on_spheres():
 
 
 def test_format_table1_layout_and_scaling():
-    text = M.format_table1(
+    text = tables.format_table1(
         {"HyperDiffusion": {"mmd": 0.0196, "cov": 0.418, "1nna": 0.641, "time": 40.4}, "Ours": {"mmd": 0.0164}}
     )
     lines = text.splitlines()
     assert lines[0] == "| Method | MMD (×10^3) ↓ | COV (%) ↑ | 1-NNA (%) ↓ | Time (s) ↓ |"
     assert lines[2] == "| HyperDiffusion | 19.6 | 41.8 | 64.1 | 40.4 |"
     assert lines[3] == "| Ours | 16.4 | - | - | - |"
-    assert "MMD ↓" in M.format_table1({"x": {"mmd": 1.0}}, mmd_scale=1)
+    assert "MMD ↓" in tables.format_table1({"x": {"mmd": 1.0}}, mmd_scale=1)
 
 
 def test_format_table2_layout_and_scaling():
-    text = M.format_table2({"CaDeX (Ours)": {"iou": 0.781, "chamfer_l1": 0.0641, "correspondence": 0.093}})
+    text = tables.format_table2({"CaDeX (Ours)": {"iou": 0.781, "chamfer_l1": 0.0641, "correspondence": 0.093}})
     lines = text.splitlines()
     assert lines[0] == "| Method | IoU (%) ↑ | Chamfer-L1 ↓ | Correspondence ↓ |"
     assert lines[2] == "| CaDeX (Ours) | 78.1 | 0.064 | 0.093 |"
-    assert M.format_table2({"PSGN": {"chamfer_l1": 0.127}}).splitlines()[2] == "| PSGN | - | 0.127 | - |"
+    assert tables.format_table2({"PSGN": {"chamfer_l1": 0.127}}).splitlines()[2] == "| PSGN | - | 0.127 | - |"
 
 
 @pytest.mark.gpu
@@ -560,20 +562,20 @@ def test_box_iou_from_meshes_against_analytic_boxes_and_uniform_points():
     b = trimesh.creation.box(extents=(0.1, 0.1, 0.2))
     b.apply_translation((0.05, 0.0, 0.0))  # half overlap along x
     # intersection 0.05*0.1*0.2 = 1e-3, union 2*2e-3 - 1e-3 = 3e-3
-    got = M.box_iou_from_meshes(b.vertices, b.faces, a.vertices, a.faces, num_points=200_000,
+    got = rec.box_iou_from_meshes(b.vertices, b.faces, a.vertices, a.faces, num_points=200_000,
                                 rng=np.random.default_rng(1))
     assert got == pytest.approx(1 / 3, abs=0.01)
     rng = np.random.default_rng(2)
     pts = rng.uniform(-0.5, 0.5, size=(400_000, 3))
     occ = np.all(np.abs(pts) <= [0.05, 0.05, 0.1], axis=1)
-    assert M.iou_from_mesh(b.vertices, b.faces, pts, occ) == pytest.approx(got, abs=0.03)
+    assert rec.iou_from_mesh(b.vertices, b.faces, pts, occ) == pytest.approx(got, abs=0.03)
     far = a.copy()
     far.apply_translation((0.3, 0.3, 0.0))  # outside the ground truth's grown box: only the cube points see it
-    assert M.box_iou_from_meshes(far.vertices, far.faces, a.vertices, a.faces) == 0.0
-    assert M.box_iou_from_meshes(a.vertices, a.faces, a.vertices, a.faces) == 1.0
-    assert M.box_iou_from_meshes(np.zeros((0, 3)), np.zeros((0, 3), np.int64), a.vertices, a.faces) == 0.0
+    assert rec.box_iou_from_meshes(far.vertices, far.faces, a.vertices, a.faces) == 0.0
+    assert rec.box_iou_from_meshes(a.vertices, a.faces, a.vertices, a.faces) == 1.0
+    assert rec.box_iou_from_meshes(np.zeros((0, 3)), np.zeros((0, 3), np.int64), a.vertices, a.faces) == 0.0
     big = trimesh.creation.box(extents=(0.3, 0.3, 0.3))  # a prediction larger than the box: volume 0.027
-    assert M.box_iou_from_meshes(big.vertices, big.faces, a.vertices, a.faces, num_points=200_000) == \
+    assert rec.box_iou_from_meshes(big.vertices, big.faces, a.vertices, a.faces, num_points=200_000) == \
         pytest.approx(2e-3 / 0.027, abs=0.01)
     with pytest.raises(ValueError, match="gt_vertices"):
-        M.box_iou_from_meshes(a.vertices, a.faces, np.zeros((0, 3)), a.faces)
+        rec.box_iou_from_meshes(a.vertices, a.faces, np.zeros((0, 3)), a.faces)

@@ -5,8 +5,11 @@ from __future__ import annotations
 import pytest
 import torch
 
+from functools import partial
+
 from fourd.nn import (
     DeformationNet,
+    LearnedMotion,
     SDFNet,
     TriplanePointNetEncoder,
     UNet2d,
@@ -14,6 +17,7 @@ from fourd.nn import (
     count_parameters,
     part_centers,
 )
+from fourd.nn.skinning import Rig
 from fourd.ops.triplane import PLANES, sample_planes
 
 TINY_ENCODER = dict(
@@ -21,8 +25,8 @@ TINY_ENCODER = dict(
 )
 TINY_SDF = dict(latent_dim=8, plane_channels=4, ae_channels=[8, 8], decoder_layers=3, decoder_hidden=16, **TINY_ENCODER)
 TINY_DEF = dict(
-    num_parts=4, latent_dim=8, plane_channels=4, classifier_hidden=[16], decoder_layers=3, decoder_hidden=16,
-    **TINY_ENCODER,
+    num_parts=4, plane_channels=4, classifier_hidden=[16], **TINY_ENCODER,
+    motion=partial(LearnedMotion, latent_dim=8, decoder_layers=3, decoder_hidden=16),
 )  # fmt: skip
 
 
@@ -41,8 +45,8 @@ def test_paper_sizes_build_and_count():
     assert 5e6 < n_sdf < 5e7 and 3e6 < n_def < 5e7
     assert sdf.decoder.layers[0].in_features == 3 + 128 and len(sdf.decoder.layers) == 9
     assert all(layer.out_features == 512 for layer in sdf.decoder.layers)
-    assert deform.gru.hidden_size == 64 and deform.num_parts == 40
-    assert deform.transform_decoder.out.out_features == 7
+    assert deform.motion.gru.hidden_size == 64 == deform.latent_dim and deform.num_parts == 40
+    assert deform.motion.decoder.out.out_features == 7 and len(deform.motion.decoder.layers) == 9
     assert count_parameters(sdf, trainable_only=True) == n_sdf
     sdf.requires_grad_(False)
     assert count_parameters(sdf, trainable_only=True) == 0
@@ -160,8 +164,9 @@ def test_deformationnet_gradients_flow(skinning):
     correspondence_loss(out["vertices"], v).backward()
     missing = [n for n, p in net.named_parameters() if p.grad is None or not torch.isfinite(p.grad).all()]
     assert not missing, missing
-    for name in ("skin_encoder", "classifier", "motion_encoder", "gru", "transform_decoder"):
-        assert sum(p.grad.abs().sum() for p in getattr(net, name).parameters()) > 0, name
+    for name in ("skinning_predictor.encoder", "skinning_predictor.classifier", "motion.encoder", "motion.gru",
+                 "motion.decoder"):
+        assert sum(p.grad.abs().sum() for p in net.get_submodule(name).parameters()) > 0, name
 
 
 def test_deformationnet_modules_separately():
@@ -169,11 +174,12 @@ def test_deformationnet_modules_separately():
     v, times = seq(b=1, t=4, n=12, seed=2)
     w = net.skinning_weights(v[:, 0])
     c = net.part_centers(v[:, 0], w)
-    m = net.encode_motion(v, c)
+    m = net.encode(v, Rig(w, c))
     tr = net.decode_transforms(m, times, centers=c)
     assert torch.allclose(net.deform(v[:, 0], w, c, tr), net(v, times)["vertices"], atol=1e-6)
+    assert torch.equal(net.animate(v[:, 0], m, times), net.deform(v[:, 0], w, c, tr))
     with pytest.raises(ValueError, match="centers"):
-        net.encode_motion(v, c[:, :2])
+        net.encode(v, Rig(w, c[:, :2]))
     with pytest.raises(ValueError, match="times"):
         net.decode_transforms(m, times[0], centers=c)
     with pytest.raises(ValueError, match="skinning"):
@@ -214,63 +220,44 @@ def test_hydra_instantiate_with_list_configs():
     cfg = OmegaConf.create({"_target_": "fourd.nn.SDFNet", **TINY_SDF, "bounds": [-0.5, 0.5]})
     net = instantiate(cfg)
     assert net(torch.rand(1, 10, 3) - 0.5, torch.rand(1, 3, 3) - 0.5)["sdf"].shape == (1, 3)
-    cfg = OmegaConf.create({"_target_": "fourd.nn.DeformationNet", **TINY_DEF})
-    net = instantiate(cfg)
+    tiny = {k: v for k, v in TINY_DEF.items() if k != "motion"}
+    for motion in ({"_target_": "fourd.nn.motion.learned.LearnedMotion", "_partial_": True, "latent_dim": 8,
+                    "decoder_layers": 2, "decoder_hidden": 8},
+                   {"_target_": "fourd.nn.motion.keyframes.KeyframeMotion", "keyframes": 3}):
+        net = instantiate(OmegaConf.create({"_target_": "fourd.nn.DeformationNet", **tiny, "motion": motion}))
+        v, times = seq(b=1)
+        assert net(v, times)["vertices"].shape == v.shape
+        assert net.latent_dim == (8 if "_partial_" in motion else 18)  # the width is the motion code's
+
+
+def test_learned_code_reads_the_shared_encoder_settings():
+    """The learned code's per-frame encoder is built with the skinning predictor's settings (stated once)."""
+    net = DeformationNet(**TINY_DEF)
+    a, b = net.skinning_predictor.encoder, net.motion.encoder
+    assert a is not b and a.out_dim == b.out_dim == 4 and a.plane_resolution == b.plane_resolution == 8
+    assert [p.shape for p in a.parameters()] == [p.shape for p in b.parameters()]
+    with pytest.raises(TypeError, match="MotionCode"):
+        DeformationNet(**dict(TINY_DEF, motion=lambda encoder: torch.nn.Linear(2, 2)))
+
+
+def test_paper_gru_without_the_centres():
+    """center_input=false: the paper's GRU, reading the plane features alone (one input per channel)."""
+    net = DeformationNet(**dict(TINY_DEF, motion=partial(LearnedMotion, latent_dim=8, center_input=False,
+                                                          decoder_layers=2, decoder_hidden=8)))
+    assert net.motion.gru.input_size == 4
+    assert DeformationNet(**TINY_DEF).motion.gru.input_size == 4 + 3
     v, times = seq(b=1)
-    assert net(v, times)["vertices"].shape == v.shape
+    assert net(v, times)["motion"].shape == (1, 4, 8)
 
 
-# ------------------------------------------------------------------------------------------ issue 15 options
-def _naive_kmeans(points, k, iters):
-    """Loop reference of `kmeans_centers` for one point set (N, 3)."""
-    x = points.double()
-    d = ((x - x.mean(0)) ** 2).sum(-1)
-    centers = []
-    for _ in range(k):
-        i = int(d.argmax())
-        centers.append(x[i].clone())
-        dist = ((x - x[i]) ** 2).sum(-1)
-        d = dist if len(centers) == 1 else torch.minimum(d, dist)
-    c = torch.stack(centers)
-    for _ in range(iters):
-        owner = torch.tensor([int(((c - p) ** 2).sum(-1).argmin()) for p in x])
-        c = torch.stack([x[owner == j].mean(0) if (owner == j).any() else c[j] for j in range(k)])
-    return c.float()
-
-
-@pytest.mark.parametrize("b,n,k,iters", [(1, 30, 3, 0), (2, 50, 5, 4), (3, 64, 8, 10)])
-def test_kmeans_centers_match_naive(b, n, k, iters):
-    from fourd.nn.deformation import kmeans_centers
-
-    g = torch.Generator().manual_seed(n)
-    pts = torch.rand(b, n, 3, generator=g) - 0.5
-    got = kmeans_centers(pts, k, iters=iters)
-    want = torch.stack([_naive_kmeans(p, k, iters) for p in pts])
-    assert got.shape == (b, k, 3)
-    assert torch.allclose(got, want, atol=1e-5)
-    with pytest.raises(ValueError, match="at least k"):
-        kmeans_centers(pts[:, :2], 3)
-
-
-def test_skinning_temperature_and_kmeans_prior():
+def test_skinning_temperature():
     torch.manual_seed(0)
     v, _ = seq(b=2, n=200)
     base = DeformationNet(**TINY_DEF)
-    sharp = DeformationNet(skinning_temperature=0.25, **TINY_DEF)
+    sharp = DeformationNet(**dict(TINY_DEF, skinning_temperature=0.25))
     sharp.load_state_dict(base.state_dict())
     w, ws = base.skinning_weights(v[:, 0]), sharp.skinning_weights(v[:, 0])
     logits = torch.log(w)  # softmax(l / T) = softmax(log softmax(l) / T)
     assert torch.allclose(ws, (logits / 0.25).softmax(-1), atol=1e-5)
-    # the prior alone (classifier zeroed) makes every part the owner of its nearest k-means cluster
-    prior = DeformationNet(skinning_prior="kmeans", **TINY_DEF)
-    torch.nn.init.zeros_(prior.classifier[-1].weight)
-    torch.nn.init.zeros_(prior.classifier[-1].bias)
-    wp = prior.skinning_weights(v[:, 0])
-    from fourd.nn.deformation import kmeans_centers
-
-    nearest = torch.cdist(v[:, 0], kmeans_centers(v[:, 0], 4)).argmin(-1)
-    assert torch.equal(wp.argmax(-1), nearest)
-    assert all(len(torch.unique(o)) == 4 for o in wp.argmax(-1))  # all 4 parts in use; an untrained net uses fewer
-    for bad, match in [(dict(skinning_temperature=0.0), "temperature"), (dict(skinning_prior="fps"), "prior")]:
-        with pytest.raises(ValueError, match=match):
-            DeformationNet(**dict(TINY_DEF, **bad))
+    with pytest.raises(ValueError, match="temperature"):
+        DeformationNet(**dict(TINY_DEF, skinning_temperature=0.0))

@@ -1,5 +1,6 @@
 """Preprocessing: items, cache (atomic, resumable, bad files reported), split."""
 
+import dataclasses
 import json
 import os
 import signal
@@ -51,12 +52,17 @@ def test_build_item_contents(anime_dir):
     np.testing.assert_array_equal(again["sdf_points"], item["sdf_points"])
 
 
-def test_sdf_all_frames(anime_dir):
+def test_sdf_samples_are_frame_0s_and_retired_settings_keep_the_cache_key(anime_dir):
+    """Items hold frame 0's SDF samples (S = 1); a setting that no longer exists still enters the cache digest at
+    the value every earlier cache had, so those caches keep their folders."""
     seq = read_anime(next(anime_dir.rglob("*.anime")))
-    cfg = PreprocessConfig(num_frames=4, num_vertices=10, num_uniform=100, num_surface=50, sdf_all_frames=True,
+    cfg = PreprocessConfig(num_frames=4, num_vertices=10, num_uniform=100, num_surface=50,
                            num_occupancy_points=10, num_condition_points=10, num_input_points=5)
     item = pp.build_item(seq, pp.frame_selections(seq.num_frames, cfg)[0][1], "y", cfg)
-    assert item["sdf_points"].shape == (4, 200, 3)
+    assert item["sdf_points"].shape == (1, 200, 3) and item["sdf_values"].shape == (1, 200)
+    ds = pp.as_dataset_config(dataset_config("t", "anime", anime_dir, "cache"))
+    settings = pp.settings_dict(ds)["preprocess"]
+    assert settings["sdf_all_frames"] is False and "sdf_all_frames" not in dataclasses.asdict(ds.preprocess)
 
 
 def test_window_selection():

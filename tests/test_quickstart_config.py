@@ -24,9 +24,11 @@ def test_quickstart_stages_compose(compose, stage):
         assert train_cfg.model.condition == "pointcloud" and train_cfg.run_name == "diffusion_conditional"
     if stage in ("sdf", "deformation"):
         net = hydra.utils.instantiate(train_cfg.model.net)
-        if stage == "deformation":
-            assert net.motion_code == "rigid_keyframes" and net.latent_dim == 6 * net.keyframes == 96
-            assert net.motion_encoder is None and net.skinning_prior == "none"
+        if stage == "deformation":  # the keyframe code, its width derived from its keyframes
+            from fourd.nn.motion import KeyframeMotion
+
+            assert isinstance(net.motion, KeyframeMotion) and net.latent_dim == 6 * net.motion.keyframes == 96
+            assert net.motion.code_sweeps == 2 and list(net.motion.parameters()) == []
 
 
 def test_quickstart_retarget_names_are_checked():
@@ -49,7 +51,9 @@ def test_quickstart_experiments_pick_their_model(compose, experiment, target):
     cfg = compose("train", [f"experiment={experiment}"] + (STAGE1 if "diffusion" in target else []))
     assert cfg.model._target_ == target
     if target.endswith(("SDFModule", "DeformationModule")):  # the shared CPU sizes, stated once
-        assert cfg.model.net.plane_resolution == 32 and cfg.model.net.decoder_hidden == 128
+        assert cfg.model.net.plane_resolution == 32 and cfg.model.net.encoder_hidden == 32
+    if target.endswith("SDFModule"):
+        assert cfg.model.net.decoder_hidden == 128
     if experiment == "quickstart_conditional":  # the unconditional stage's settings, then its own
         assert cfg.model.condition == "pointcloud" and cfg.model.prior.layout == "single"
         assert cfg.model.prior.width == 128 and cfg.run_name == "diffusion_conditional"

@@ -1,12 +1,12 @@
-"""`fourd.ops.parts.refine_part_motion`: the parts' motions refitted to their blend (``model.net.code_sweeps``)."""
+"""`fourd.ops.parts.refine_part_motion`: the parts' motions refitted to their blend (``model.net.motion.code_sweeps`` of the keyframe code)."""
 
 from __future__ import annotations
 
 import pytest
 import torch
 
-from fourd.nn import DeformationNet
-from fourd.nn.deformation import Rig, part_centers
+from fourd.nn import DeformationNet, KeyframeMotion
+from fourd.nn.skinning import Rig, part_centers
 from fourd.ops.lbs import linear_blend_skinning
 from fourd.ops.parts import part_rigid_motion, refine_part_motion
 from fourd.ops.rotations import axis_angle_to_quaternion, matrix_to_quaternion, quaternion_to_matrix
@@ -88,7 +88,7 @@ def test_parts_with_almost_no_weight_keep_their_motion_and_bad_sweeps_are_refuse
         refine_part_motion(tracks, weights, kabsch, sweeps=-1)
 
 
-def test_the_rigid_keyframes_code_with_sweeps_skins_closer_and_the_option_is_checked():
+def test_the_keyframe_code_with_sweeps_skins_closer():
     tiny = dict(num_parts=4, plane_channels=4, plane_resolution=8, encoder_hidden=8, encoder_blocks=2,
                 encoder_unet=False, classifier_hidden=[16])
     tracks, weights, centers = _blended_motion(seed=4, b=1, t=3)
@@ -97,14 +97,10 @@ def test_the_rigid_keyframes_code_with_sweeps_skins_closer_and_the_option_is_che
     errors = []
     for sweeps in (0, 3):
         torch.manual_seed(0)
-        net = DeformationNet(**tiny, latent_dim=18, motion_code="rigid_keyframes", keyframes=3, code_sweeps=sweeps)
+        net = DeformationNet(**tiny, motion=KeyframeMotion(keyframes=3, code_sweeps=sweeps))
         pred = net.animate(tracks[:, 0], net.encode(tracks, rig), times, rig)
         errors.append(float((pred - tracks).norm(dim=-1).mean()))
     assert errors[1] < 0.5 * errors[0]
-    with pytest.raises(ValueError, match="code_sweeps"):
-        DeformationNet(**tiny, latent_dim=8, code_sweeps=2)  # the learned code has no Kabsch fit to refine
-    with pytest.raises(ValueError, match="code_sweeps"):
-        DeformationNet(**tiny, latent_dim=18, motion_code="rigid_keyframes", keyframes=3, code_sweeps=-1)
 
 
 def _slow_refine(points, weights, motion, sweeps, min_mass=1e-3):

@@ -14,13 +14,13 @@ from conftest import TINY_DEFORMATION, TINY_DIFFUSION, TINY_SDF, tiny_train_over
 from fourd.pipeline.training import train
 from fourd.checkpoints import CheckpointError
 from fourd.nn.deformation import DeformationNet
+from fourd.nn.motion import KeyframeMotion
 from fourd.nn.shape import SDFNet
-from fourd.pipeline.stage1 import Stage1
+from fourd.stage1 import Stage1
 from fourd.systems.base import NonFiniteLossError
 
 MODELS = {"sdf": TINY_SDF, "deformation": TINY_DEFORMATION}
-TINY_NETS = dict(plane_channels=4, plane_resolution=8, encoder_hidden=8, encoder_blocks=1, encoder_unet=False,
-                 decoder_layers=2, decoder_hidden=8)
+TINY_NETS = dict(plane_channels=4, plane_resolution=8, encoder_hidden=8, encoder_blocks=1, encoder_unet=False)
 
 
 @pytest.mark.parametrize("model", ["sdf", "deformation", "diffusion"])
@@ -31,8 +31,8 @@ def test_every_combination_instantiates(compose, model, dataset, task):
     kwargs = {}
     if model == "diffusion":
         over += ["model.stage1.sdf=a", "model.stage1.deformation=b"]
-        kwargs["stage1"] = Stage1(SDFNet(latent_dim=16, ae_channels=[8], **TINY_NETS),
-                                  DeformationNet(num_parts=4, latent_dim=8, **TINY_NETS))
+        kwargs["stage1"] = Stage1(SDFNet(latent_dim=16, ae_channels=[8], decoder_layers=2, decoder_hidden=8, **TINY_NETS),
+                                  DeformationNet(num_parts=4, motion=KeyframeMotion(keyframes=2), **TINY_NETS))
         if task == "completion":  # diffusion generates; completion is a stage-1 task
             with pytest.raises(Exception, match="condition"):
                 hydra.utils.instantiate(compose("train", over).model, **kwargs)
@@ -172,7 +172,7 @@ def test_checkpoints_load_strictly(tiny_checkpoints, tmp_path):
 
 
 def test_latents_detect_stale_checkpoints(tiny_checkpoints, tmp_path):
-    from fourd.data.latents import latents_match, read_latents, write_latents
+    from fourd.data.latent_file import latents_match, read_latents, write_latents
 
     root = tiny_checkpoints["root"] / "diffusion"
     latents = read_latents(root / "latents.npz")
@@ -213,7 +213,7 @@ def test_sdf_overfits_one_shape(compose):
     from fourd.config import PreprocessConfig
     from fourd.data import preprocess as pp
     from fourd.data.formats import MeshSequence
-    from fourd.eval.metrics import iou_from_mesh
+    from fourd.eval.reconstruction import iou_from_mesh
     torch.manual_seed(0)
     mesh = trimesh.creation.box(extents=[0.6, 0.3, 0.4]).subdivide().subdivide()
     seq = MeshSequence(np.asarray(mesh.vertices)[None].repeat(2, 0), mesh.faces)
@@ -255,11 +255,11 @@ def test_deformation_overfits_one_motion(compose):
         frames.append((1 - w)[:, None] * v + w[:, None] * (v @ rot.T) + np.array([0.1 * t, 0.05 * t, 0]))
     verts = torch.tensor(np.stack(frames), dtype=torch.float32)[None][:, :, torch.randperm(len(v))[:512]]
     batch = {"vertices": verts, "times": torch.linspace(0, 1, 16)[None]}
-    module = _module(compose, "deformation", ["model.net.num_parts=4", "model.net.latent_dim=16", "model.net.plane_channels=16",
-                                              "model.net.plane_resolution=16", "model.net.encoder_hidden=32",
-                                              "model.net.encoder_blocks=2", "model.net.encoder_unet=false",
-                                              "model.net.classifier_hidden=[32]", "model.net.decoder_layers=4",
-                                              "model.net.decoder_hidden=64"])
+    module = _module(compose, "deformation", ["model.net.num_parts=4", "model.net.motion.latent_dim=16",
+                                              "model.net.plane_channels=16", "model.net.plane_resolution=16",
+                                              "model.net.encoder_hidden=32", "model.net.encoder_blocks=2",
+                                              "model.net.encoder_unet=false", "model.net.classifier_hidden=[32]",
+                                              "model.net.motion.decoder_layers=4", "model.net.motion.decoder_hidden=64"])
     opt = torch.optim.Adam(module.parameters(), lr=3e-3)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, 300, eta_min=1e-4)
     for _ in range(300):

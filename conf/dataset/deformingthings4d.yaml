@@ -13,14 +13,13 @@ preprocess:
   num_frames: 16
   frame_sampling: even
   # the source's axes, rotated onto +y up / +z forward (the synthetic set's); check the preview strip of
-  # `python -m fourd.data.preprocess` and set e.g. up_axis=z forward_axis=-y if the animals lie on their side
+  # `python -m fourd.pipeline.preprocess` and set e.g. up_axis=z forward_axis=-y if the animals lie on their side
   up_axis: y
   forward_axis: z
   num_vertices: 4096
   num_uniform: 200000
   num_surface: 100000
   surface_noise_std: [0.01, 0.001]
-  sdf_all_frames: false
   num_condition_points: 2048
   num_input_points: 300
   num_occupancy_points: 10000

@@ -1,7 +1,7 @@
 # Custom data without conversion: one folder per sequence anywhere under data_dir, holding one mesh per frame
 # (<sequence>/<frame>.obj or .ply; frames in natural order of their names, 2.obj before 10.obj), every frame with
 # the same vertices in the same order and the same face list (fixed topology). Same checks and report as .anime.
-#   python -m fourd.data.preprocess dataset=mesh_folder dataset.data_dir=/data/my_meshes
+#   python -m fourd.pipeline.preprocess dataset=mesh_folder dataset.data_dir=/data/my_meshes
 name: mesh_folder
 format: mesh_folder
 data_dir: ???

@@ -1,6 +1,6 @@
 # Custom data without conversion: one <sequence>.npz per sequence anywhere under data_dir, with arrays
 # vertices (T, N, 3) float and faces (F, 3) integer (np.savez; no pickles). Same checks and report as .anime.
-#   python -m fourd.data.preprocess dataset=npz dataset.data_dir=/data/my_sequences
+#   python -m fourd.pipeline.preprocess dataset=npz dataset.data_dir=/data/my_sequences
 # Sequences are named by file stem; "<identity>_<motion>" names let split.group_by=identity keep an identity together.
 name: npz
 format: npz

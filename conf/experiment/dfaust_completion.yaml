@@ -1,5 +1,6 @@
 # @package _global_
-# 4D completion on D-FAUST registrations (paper Table 2, CaDeX's protocol with this deformation module):
+# 4D completion on D-FAUST registrations (paper Table 2; Occupancy Flow / CaDeX's data protocol, completed by fourd's
+# own SDF + skinning pipeline, not the paper's CaDeX backbone: see docs/fidelity.md):
 # 17-frame windows of 300 noisy tracked points (std 0.001), IoU on 100,000 uniform points per frame.
 # Optimisation: the paper's stage-1 settings from conf/model/*.yaml (Adam, batch 4, lr 1e-4 halved every
 # 125 epochs, 2,000 epochs). Train both stage-1 representations with the completion inputs:

@@ -13,9 +13,7 @@ model:
     encoder_hidden: 32
     encoder_blocks: 3
     encoder_unet: false
-    encoder_reduce: mean      # 2x faster than max pooling on CPU
-    decoder_layers: 5
-    decoder_hidden: 128
+    encoder_reduce: mean      # faster than max pooling on CPU
 dataset:
   batch_size: 8
-  in_memory: true              # the 192 items (~0.4 GB) read once, not at every access (fourd/config.py)
+  in_memory: true              # the 192 items read once, not at every access (fourd/config.py)

@@ -8,6 +8,6 @@ model:
   prior:
     layout: single             # the paper's one latent token: half the cost of the tokenised layout
 trainer:
-  max_epochs: 50               # the point-cloud encoder makes steps ~10x dearer: ~2 min
+  max_epochs: 50               # the point-cloud encoder makes every step far dearer
   val_every_n_epochs: 25
 run_name: diffusion_conditional

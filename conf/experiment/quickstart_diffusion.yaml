@@ -8,7 +8,7 @@ defaults:
   - override /hardware: cpu
 model:
   prior:
-    layout: tokenised          # one token per part: better MMD / COV than one latent token (README)
+    layout: tokenised          # one token per part: better MMD / COV than one latent token (docs/options.md)
     width: 128
     depth: 4
     heads: 4
@@ -19,7 +19,7 @@ model:
 dataset:
   batch_size: 16
 trainer:
-  max_epochs: 400              # 4,000 steps, ~3 min on 2 idle cores
+  max_epochs: 400              # 4,000 steps
   val_every_n_epochs: 50
 callbacks:
   diffusion_samples:

@@ -1,5 +1,6 @@
 # @package _global_
-# 4D completion on the embedded synthetic humanoids at CPU sizes (same pipeline as dfaust_completion).
+# 4D completion on the embedded synthetic humanoids with CPU-sized tri-plane encoders (same pipeline as
+# dfaust_completion; the MLPs keep the paper's sizes: each network names its own, model.net.* / model.net.motion.*).
 defaults:
   - override /dataset: synthetic_humans
   - override /task: completion
@@ -11,7 +12,5 @@ model:
     encoder_hidden: 32
     encoder_blocks: 3
     encoder_unet: false
-    decoder_layers: 5
-    decoder_hidden: 128
 dataset:
   batch_size: 8

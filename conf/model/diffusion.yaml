@@ -51,8 +51,8 @@ trainer:
   max_epochs: 4000
 run_name: diffusion
 callbacks:
-  diffusion_samples:     # TensorBoard: samples of the prior decoded by the frozen stage 1 (fourd/io/callbacks.py)
-    _target_: fourd.io.callbacks.DiffusionSamples
+  diffusion_samples:     # TensorBoard: samples of the prior decoded by the frozen stage 1 (fourd/callbacks/pictures.py)
+    _target_: fourd.callbacks.pictures.DiffusionSamples
     every_n_epochs: 100  # 0: never
     num_samples: 2
     resolution: 64

@@ -15,13 +15,11 @@ model:
     unet_depth: 4
     unet_base_channels: 32
     ae_channels: [128, 256, 256, 256]
-    ae_init: default           # plane auto-encoder initialisation: default (PyTorch's) | kaiming (fourd/nn/init.py)
     decoder_layers: 9
     decoder_hidden: 512
     activation: softplus
     softplus_beta: 100.0
     variational: false
-    decoder_init: default      # SDF MLP initialisation: default (PyTorch's) | kaiming (fourd/nn/init.py)
     plane_combine: sum        # how the SDF MLP reads the planes: sum (ConvONet, the paper) | concat
   input_key: ${task.input_key}
   optimizer:
@@ -33,27 +31,19 @@ model:
     _partial_: true
     step_size: 125
     gamma: 0.5
-  clamp: null
-  kl_weight: 0.0
-  eikonal_weight: 0.0
+  kl_weight: 0.0              # weight of the KL term of a variational latent (model.net.variational)
   sign_weight: 0.0             # BCE of sigmoid(-sdf / sign_temperature) vs inside (0: the paper's Eq. 1 alone)
   sign_temperature: 0.01
-  bypass_share: 0.0            # staged schedule: this share of SDF points skips the 1-D bottleneck at the start,
-                               # falling to 0 over bypass_epochs (0: off, the paper; fourd/systems/sdf.py)
-  bypass_epochs: 0
-  plane_weight: 0.0            # decoded planes vs the encoder's (held fixed) while the bypass is on
-  augment_mirror: 0.0          # training: probability of an item's left-right mirror image, x -> -x (0: the paper)
-  augment_yaw: 0.0             # training: each item turned about +y by up to this many degrees (0: the paper)
-  shape_frames: first          # a training item's shape: first (frame 0, the paper) | all (a random frame; needs
-                               # dataset.preprocess.sdf_all_frames=true)
+  plane_weight: 0.0            # decoded planes vs the encoder's (held fixed) while a staged bypass is on
+                               # (callbacks.sdf_bypass: fourd/callbacks/bypass.py; off here, the paper)
 dataset:
   batch_size: 4
 trainer:
   max_epochs: 2000
 run_name: sdf
 callbacks:
-  sdf_meshes:            # validation meshes: val/iou, val/chamfer_l1 and TensorBoard pictures (fourd/eval/callbacks.py)
-    _target_: fourd.eval.callbacks.SDFMeshes
+  sdf_meshes:            # validation meshes: val/iou, val/chamfer_l1 and TensorBoard pictures (fourd/callbacks/meshes.py)
+    _target_: fourd.callbacks.meshes.SDFMeshes
     every_n_epochs: 25   # 0: never
     resolution: 128      # marching-cubes grid samples per axis
     num_items: 2         # validation items meshed per pass

@@ -20,8 +20,6 @@ key                    shape / dtype           read by
 Stage 2 (``latents=<file>``) reads latents encoded by the frozen stage-1 networks instead: batches are
 ``{"latent": (B, D) float32 z = [s | m], "condition_points": (B, C, 3), "index", "name"}``.
 
-With ``preprocess.sdf_all_frames`` the SDF keys gain a frame axis: (B, T, P, 3) and (B, T, P); the SDF stage reads
-frame 0 of them, or with ``model.shape_frames=all`` a random frame per item in training (`SDFModule.shapes`).
 Training draws a new random subset of SDF and occupancy points at every access; validation and test use a fixed
 subset per item.
 """
@@ -40,7 +38,7 @@ from torch.utils.data import DataLoader, Dataset
 
 from fourd.config import PreprocessConfig
 from fourd.data.formats import MeshSequence
-from fourd.data.latents import latent_splits, read_latents
+from fourd.data.latent_file import latent_splits, read_latents
 from fourd.data.preprocess import as_dataset_config, cache_root, load_item, preprocess_dataset
 from fourd.data.split import load_or_make_split
 

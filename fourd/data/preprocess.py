@@ -13,7 +13,7 @@ key                    shape / dtype       meaning
 ``faces``              (F, 3) int64        the shared face list
 ``vertex_indices``     (V,) int64          vertices sampled for the correspondence loss (same in every frame)
 ``sdf_points``         (S, P, 3) float32   SDF query points: uniform in the cube + surface points with each noise std
-``sdf_values``         (S, P) float32      signed distance, negative inside (S = 1: frame 0; S = T: every frame)
+``sdf_values``         (S, P) float32      signed distance, negative inside (S = 1: frame 0)
 ``condition_points``   (C, 3) float32      surface points of frame 0
 ``input_points``       (T, I, 3) float32   the same surface points (face + barycentrics) in every frame, plus noise
 ``occupancy_points``   (T, Q, 3) float32   uniform points per frame
@@ -44,7 +44,6 @@ import logging
 import multiprocessing as mp
 import os
 import stat
-import sys
 import time
 import zlib
 import zipfile
@@ -55,7 +54,7 @@ from typing import Dict, List, Optional, Sequence, Tuple
 import numpy as np
 from omegaconf import OmegaConf
 
-from fourd.config import DATASET_LAYOUTS, ConfigError, DatasetConfig, PreprocessConfig
+from fourd.config import DATASET_LAYOUTS, ConfigError, DatasetConfig, PreprocessConfig  # noqa: F401  (ConfigError re-exported)
 from fourd.data.formats import (
     MESH_SUFFIXES,
     FormatError,
@@ -273,8 +272,7 @@ def build_item(seq: MeshSequence, frames: np.ndarray, name: str, cfg: Preprocess
     T, N = verts.shape[:2]
     vertex_indices = rng.choice(N, size=cfg.num_vertices, replace=N < cfg.num_vertices).astype(np.int64)
 
-    sdf_frames = range(T) if cfg.sdf_all_frames else [0]
-    sdf = [sdf_samples(verts[t], faces, cfg, rng) for t in sdf_frames]
+    sdf = [sdf_samples(verts[0], faces, cfg, rng)]  # frame 0's: (S = 1, P, 3)
 
     fi, bary = sample_surface(verts[0], faces, cfg.num_condition_points, rng)
     condition = interpolate_surface(verts[0], faces, fi, bary)
@@ -328,7 +326,7 @@ def item_shapes(cfg: PreprocessConfig) -> Dict[str, tuple]:
 
 def check_item(path, arrays: Dict[str, np.ndarray], cfg: PreprocessConfig) -> None:
     """Raise `FormatError` naming ``path`` when an array of the item has the wrong shape for ``cfg``."""
-    sizes = {"T": cfg.num_frames, "S": cfg.num_frames if cfg.sdf_all_frames else 1}
+    sizes = {"T": cfg.num_frames, "S": 1}
     if "mesh_vertices" in arrays and arrays["mesh_vertices"].ndim == 3:
         sizes["N"] = arrays["mesh_vertices"].shape[1]
     shapes = item_shapes(cfg)
@@ -366,8 +364,14 @@ def load_item(path, keys: Optional[Sequence[str]] = None, *, check: Optional[Pre
 
 
 # ----------------------------------------------------------------------------------------------------------- cache
+#: settings of earlier caches that no longer exist, at the value every cache had: part of the digest so that the
+#: caches made before they went keep their folders
+RETIRED_SETTINGS = {"sdf_all_frames": False}
+
+
 def settings_dict(ds: DatasetConfig) -> dict:
-    return {"version": CACHE_VERSION, "format": ds.format, "preprocess": dataclasses.asdict(ds.preprocess)}
+    return {"version": CACHE_VERSION, "format": ds.format,
+            "preprocess": {**dataclasses.asdict(ds.preprocess), **RETIRED_SETTINGS}}
 
 
 def cache_root(ds: DatasetConfig) -> Path:
@@ -593,58 +597,3 @@ def ensure_raw_data(ds: DatasetConfig) -> None:
     config = SyntheticConfig.preset(gen.preset, seed=gen.seed, animals=gen.animals, humans=gen.humans, **dict(gen.overrides))
     log.info("generating synthetic data (%s) into %s", gen.preset, ds.data_dir)
     generate_dataset(ds.data_dir, config)
-
-
-# ------------------------------------------------------------------------------------------------------ command line
-def run(cfg) -> dict:
-    """Generate (if configured), preprocess, split, and write a preview strip into the current run folder."""
-    ds = as_dataset_config(cfg.dataset)
-    root = preprocess_dataset(ds)
-    index = json.loads((root / "index.json").read_text())
-    split = load_or_make_split(ds, index)
-    report = json.loads((root / "report.json").read_text())
-    out = {"cache": str(root), "split": {k: len(v) for k, v in split.items()}, **report["summary"]}
-    if cfg.preview_sequences > 0 and index["sequences"]:
-        from fourd.io.preview import save_strip
-
-        picks = np.linspace(0, len(index["sequences"]) - 1, min(cfg.preview_sequences, len(index["sequences"])))
-        names = [index["sequences"][int(i)]["items"][0] for i in np.unique(np.round(picks).astype(int))]
-        seqs = [MeshSequence(*(load_item(root / "items" / f"{n}.npz", ["mesh_vertices", "faces"]).values())) for n in names]
-        run_dir = _run_dir()
-        out["preview"] = str(run_dir / "preview.png")
-        save_strip(out["preview"], seqs, num_frames=cfg.preview_frames, titles=names)
-    log.info("%s", json.dumps(out))
-    print(json.dumps(out, indent=1))
-    return out
-
-
-def _run_dir() -> Path:
-    from hydra.core.hydra_config import HydraConfig
-
-    return Path(HydraConfig.get().runtime.output_dir) if HydraConfig.initialized() else Path.cwd()
-
-
-def _run_or_exit(cfg) -> dict:
-    """`run`, with a bad setting (exit 2) or unusable data (exit 1) reported as one line instead of a traceback."""
-    try:
-        return run(cfg)
-    except ConfigError as exc:
-        log.error("configuration error: %s", exc)
-        print(f"configuration error: {exc}", file=sys.stderr)
-        raise SystemExit(2)
-    except (FileNotFoundError, DatasetError) as exc:
-        log.error("%s", exc)
-        print(f"error: {exc}", file=sys.stderr)
-        raise SystemExit(1)
-
-
-def main() -> None:
-    import hydra
-
-    import fourd.config  # noqa: F401  (registers the schemas)
-
-    hydra.main(config_path="../../conf", config_name="preprocess", version_base="1.3")(_run_or_exit)()
-
-
-if __name__ == "__main__":
-    main()

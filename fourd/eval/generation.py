@@ -11,7 +11,7 @@ Protocol (:func:`evaluate_generation`)
        (:func:`fourd.eval.metrics.generation_metrics`) under the chosen normalisation.
     4. With ``train`` (the training split): the memorisation check. The same points are sampled on every training
        sequence; each sample's nearest training sequence (name, 4D distance) is reported beside the test split's
-       own nearest-training distances (:func:`fourd.eval.metrics.memorisation_report`), and a preview row puts
+       own nearest-training distances (:func:`fourd.eval.memorisation.memorisation_report`), and a preview row puts
        each sample next to its nearest training sequence.
 
 Failures
@@ -50,7 +50,8 @@ import numpy as np
 import torch
 
 from fourd.data.formats import atomic_path
-from fourd.eval.metrics import NORMALIZATIONS, format_table1, generation_metrics, sample_sequence_points
+from fourd.eval.metrics import NORMALIZATIONS, generation_metrics, sample_sequence_points
+from fourd.eval.tables import format_table1
 
 __all__ = ["evaluate_generation", "reference_frames", "load_scored_points"]
 

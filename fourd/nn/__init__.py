@@ -4,8 +4,10 @@ from __future__ import annotations
 
 from torch import nn
 
-from fourd.nn.deformation import DeformationNet, correspondence_loss, part_centers
+from fourd.nn.deformation import DeformationNet, correspondence_loss
+from fourd.nn.motion import KeyframeMotion, LearnedMotion, MotionCode
 from fourd.nn.shape import PlaneAutoEncoder, SDFDecoder, SDFNet, kl_divergence
+from fourd.nn.skinning import Rig, SkinningPredictor, part_centers
 from fourd.nn.triplane import ResnetBlockFC, TriplanePointNetEncoder, UNet2d
 
 __all__ = [
@@ -13,6 +15,11 @@ __all__ = [
     "DeformationNet",
     "correspondence_loss",
     "part_centers",
+    "Rig",
+    "SkinningPredictor",
+    "MotionCode",
+    "LearnedMotion",
+    "KeyframeMotion",
     "PlaneAutoEncoder",
     "SDFDecoder",
     "SDFNet",

@@ -14,7 +14,6 @@ import math
 import torch
 from torch import Tensor, nn
 
-from fourd.nn.init import check_init, kaiming_init_
 from fourd.nn.triplane import TriplanePointNetEncoder, make_activation
 from fourd.ops.extract import extract_mesh
 from fourd.ops.triplane import PLANES, sample_planes
@@ -33,13 +32,6 @@ class PlaneAutoEncoder(nn.Module):
     ``channels`` lists the widths of the stride-2 convolutions; there are ``len(channels)`` of them, so
     the bottleneck grid is ``R / 2^len(channels)`` on a side before the linear layer to D.
     ``out_dim`` of the encoder is D, or 2D (mean, log-variance) if ``variational``.
-
-    ``init``: "default" keeps PyTorch's layer initialisation, under which the signal shrinks at every layer: on
-    random inputs the latent's std is ~0.01 and the decoded planes of two different shapes differ by ~1e-6 of
-    their size, so at the start the SDF decoder sees one shape, whatever the input. "kaiming" draws every weight
-    from N(0, gain^2 / fan_in) (gain sqrt(2) before an activation, 1 into the latent and out to the planes; a
-    transposed convolution's fan-in is the inputs one output reads, C_in (k / stride)^2) with zero biases, so a
-    shape's signal keeps its scale through the bottleneck from the first step.
     """
 
     def __init__(
@@ -51,10 +43,8 @@ class PlaneAutoEncoder(nn.Module):
         channels: list[int] | tuple[int, ...] = (128, 256, 256, 256),
         activation: str = "silu",
         variational: bool = False,
-        init: str = "default",
     ):
         super().__init__()
-        check_init(init)
         channels = [int(c) for c in channels]
         if not channels:
             raise ValueError("channels must list at least one conv width")
@@ -87,9 +77,6 @@ class PlaneAutoEncoder(nn.Module):
         dec.append(nn.Conv2d(c, in_ch, 3, padding=1))
         self.conv_decoder = nn.Sequential(*dec)
         self._bottleneck_channels = channels[-1]
-        if init == "kaiming":
-            layers = [m for m in self.modules() if isinstance(m, (nn.Conv2d, nn.ConvTranspose2d, nn.Linear))]
-            kaiming_init_(layers, linear=[self.to_latent, self.conv_decoder[-1]])  # no activation follows these two
 
     def encode(self, planes: dict[str, Tensor]) -> Tensor:
         """planes {"xy","xz","yz"}: (B, C, R, R) -> (B, D), or (B, 2D) = [mean | logvar] if variational."""
@@ -113,8 +100,7 @@ class PlaneAutoEncoder(nn.Module):
 
 class SDFDecoder(nn.Module):
     """DeepSDF-style MLP: ``num_layers`` hidden layers of ``hidden_dim`` with the input concatenated again
-    at layer ``num_layers // 2``; input (..., in_dim) -> (..., out_dim). ``init``: "default" (PyTorch's) or
-    "kaiming" (`fourd.nn.init`: at the default the output's variation is ~1e-2 of the input's after 5 layers)."""
+    at layer ``num_layers // 2``; input (..., in_dim) -> (..., out_dim)."""
 
     def __init__(
         self,
@@ -126,10 +112,8 @@ class SDFDecoder(nn.Module):
         activation: str = "softplus",
         softplus_beta: float = 100.0,
         skip: bool = True,
-        init: str = "default",
     ):
         super().__init__()
-        check_init(init)
         if num_layers < 1:
             raise ValueError(f"num_layers must be >= 1, got {num_layers}")
         self.in_dim = in_dim
@@ -142,8 +126,6 @@ class SDFDecoder(nn.Module):
             self.layers.append(nn.Linear(cin, hidden_dim))
         self.act = make_activation(activation, softplus_beta=softplus_beta)
         self.out = nn.Linear(hidden_dim, out_dim)
-        if init == "kaiming":
-            kaiming_init_([*self.layers, self.out], linear=[self.out])
 
     def forward(self, x: Tensor) -> Tensor:
         if x.shape[-1] != self.in_dim:
@@ -167,8 +149,6 @@ class SDFNet(nn.Module):
             tri-plane PointNet (``TriplanePointNetEncoder``).
         ae_channels: stride-2 conv widths of the plane auto-encoder (R must be divisible by 2^len).
         ae_activation: activation inside the plane auto-encoder.
-        ae_init: the plane auto-encoder's initialisation, "default" or "kaiming" (see `PlaneAutoEncoder`).
-        decoder_init: the SDF MLP's, "default" or "kaiming" (see `SDFDecoder`).
         decoder_layers, decoder_hidden: SDF MLP (9 layers of 512), skip connection at the middle.
         activation: SDF MLP activation, "softplus" (with ``softplus_beta``) or "relu".
         plane_combine: how the SDF MLP reads the three planes at a query: "sum" (ConvONet, the paper) or
@@ -191,14 +171,12 @@ class SDFNet(nn.Module):
         encoder_reduce: str = "max",
         ae_channels: list[int] | tuple[int, ...] = (128, 256, 256, 256),
         ae_activation: str = "silu",
-        ae_init: str = "default",
         decoder_layers: int = 9,
         decoder_hidden: int = 512,
         activation: str = "softplus",
         softplus_beta: float = 100.0,
         variational: bool = False,
         plane_combine: str = "sum",
-        decoder_init: str = "default",
         bounds: tuple[float, float] | list[float] = (-0.5, 0.5),
         padding: float = 0.1,
     ):
@@ -230,7 +208,6 @@ class SDFNet(nn.Module):
             channels=ae_channels,
             activation=ae_activation,
             variational=variational,
-            init=ae_init,
         )
         self.decoder = SDFDecoder(
             3 + plane_channels * (len(PLANES) if plane_combine == "concat" else 1),
@@ -238,7 +215,6 @@ class SDFNet(nn.Module):
             num_layers=decoder_layers,
             activation=activation,
             softplus_beta=softplus_beta,
-            init=decoder_init,
         )
 
     @staticmethod

@@ -1,47 +1,40 @@
-"""Training-time augmentation by rigid maps that leave a shape's signed distances unchanged.
+"""Training-time augmentation by a left-right mirror image, which leaves a shape's distances unchanged.
 
 In the normalised frame (`fourd.data.preprocess`: +y up, facing +z, the bounding box centred at the origin) an
-animal's left-right mirror image (x -> -x) and a turn about the vertical axis through the origin are other shapes
-with the same distances: an SDF sample (p, d) of a shape is the sample (M p, d) of the shape moved by M, exactly,
-and a vertex track moved by M is the track of the moved shape. Each item of a batch draws its own M.
+animal's left-right mirror image (x -> -x) is another shape with the same distances: a vertex track mirrored is the
+track of the mirrored shape. Each item of a batch draws its own mirror.
 """
 
 from __future__ import annotations
 
-import math
 from typing import Optional
 
 import torch
 from torch import Tensor
 
-__all__ = ["check_mirror_yaw", "random_mirror_yaw", "apply_linear"]
+__all__ = ["check_probability", "random_mirror", "apply_linear"]
 
 
-def check_mirror_yaw(mirror_prob: float, yaw_degrees: float, *,
-                     names: tuple[str, str] = ("mirror_prob", "yaw_degrees")) -> tuple[float, float]:
-    """The two options as floats, or a ValueError naming the bad one (``names``: how the caller's config calls them):
-    a probability in [0, 1], and a largest turn in [0, 180] degrees."""
-    if not 0.0 <= mirror_prob <= 1.0:
-        raise ValueError(f"{names[0]} must be in [0, 1], got {mirror_prob}")
-    if not 0.0 <= yaw_degrees <= 180.0:
-        raise ValueError(f"{names[1]} must be in [0, 180] degrees, got {yaw_degrees}")
-    return float(mirror_prob), float(yaw_degrees)
+def check_probability(value: float, name: str) -> float:
+    """``value`` as a float, or a ValueError naming ``name`` (how the caller's config calls it) unless in [0, 1]."""
+    if not 0.0 <= value <= 1.0:
+        raise ValueError(f"{name} must be in [0, 1], got {value}")
+    return float(value)
 
 
-def random_mirror_yaw(batch: int, *, mirror_prob: float = 0.0, yaw_degrees: float = 0.0,
-                      generator: Optional[torch.Generator] = None, device=None,
-                      dtype: torch.dtype = torch.float32) -> Tensor:
-    """(batch, 3, 3) maps ``R_y(theta) @ diag(s, 1, 1)``: s = -1 with probability ``mirror_prob`` (else 1), theta
-    uniform in [-yaw_degrees, yaw_degrees] (degrees). Both 0: identities."""
-    check_mirror_yaw(mirror_prob, yaw_degrees)
+def random_mirror(batch: int, probability: float, *, generator: Optional[torch.Generator] = None, device=None,
+                  dtype: torch.dtype = torch.float32) -> Tensor:
+    """(batch, 3, 3) maps ``diag(s, 1, 1)``, s = -1 with probability ``probability`` (else 1).
+
+    Each item draws two uniform numbers, the first deciding its mirror (the second is the turn of a mirror-and-turn
+    draw, unused here, kept so that a seed gives the same mirrors as that draw did)."""
+    check_probability(probability, "probability")
     u = torch.rand(batch, 2, generator=generator, dtype=torch.float64)
-    sign = torch.where(u[:, 0] < mirror_prob, -1.0, 1.0)
-    theta = (2.0 * u[:, 1] - 1.0) * math.radians(yaw_degrees)
-    c, s = theta.cos(), theta.sin()
+    sign = torch.where(u[:, 0] < probability, -1.0, 1.0)
     m = torch.zeros(batch, 3, 3, dtype=torch.float64)
-    m[:, 0, 0], m[:, 0, 2] = c * sign, s
+    m[:, 0, 0] = sign
     m[:, 1, 1] = 1.0
-    m[:, 2, 0], m[:, 2, 2] = -s * sign, c
+    m[:, 2, 2] = 1.0
     return m.to(device=device, dtype=dtype)
 
 

@@ -82,39 +82,6 @@ def linear_blend_skinning(vertices: Tensor, weights: Tensor, centers: Tensor, tr
     return torch.einsum("btnij,bnj->btni", rot, vertices) + offset  # (B, T, N, 3)
 
 
-def part_rigid_residual(vertices: Tensor, weights: Tensor, centers: Tensor, transforms: Tensor, target: Tensor,
-                        *, eps: float = 1e-12) -> Tensor:
-    """How far each part's own rigid transform, unblended, puts the part's vertices from their targets.
-
-    ``r_bt = sqrt(mean_n sum_k W_nk |R_k^t (V^0_n - c_k) + t_k^t - V^t_n|^2)``, the root of the skinning-weighted
-    mean squared error of moving every vertex by each part's transform alone: with weights that sum to one per
-    vertex it is the RMS error of the parts' rigid fits, and each part's minimiser is the weighted Kabsch motion of
-    its vertices, whatever the other parts do. Computed from each part's 4x4 and 4x3 weighted moments of the rest
-    and target vertices, never materialising a (B, T, N, K, 3) tensor.
-
-    Args:
-        vertices: (B, N, 3) float rest vertices V^0.
-        weights: (B, N, K) float skinning weights.
-        centers: (B, K, 3) float part centres.
-        transforms: (B, T, K, 7) float ``[t, q]``.
-        target: (B, T, N, 3) float ground-truth vertices V^t.
-        eps: floor under the mean squared error before the root (a zero error has no gradient at the root).
-    Returns:
-        (B, T) float.
-    """
-    sizes = _check_skin_args(vertices, weights, centers, transforms)
-    _check("target", target, ("B", "T", "N", 3), sizes)
-    affine = transforms_to_affine(centers, transforms)  # (B, T, K, 3, 4)
-    x = torch.cat([vertices, torch.ones_like(vertices[..., :1])], dim=-1)  # (B, N, 4)
-    rest = torch.einsum("bnk,bni,bnj->bkij", weights, x, x)  # (B, K, 4, 4) sum_n W x x^T
-    cross = torch.einsum("bnk,bni,btnj->btkij", weights, x, target)  # (B, T, K, 4, 3) sum_n W x y^T
-    sq = torch.einsum("bnk,btn->btk", weights, target.pow(2).sum(-1))  # (B, T, K) sum_n W |y|^2
-    quad = torch.einsum("btkij,bkjl,btkil->btk", affine, rest, affine)  # sum_n W |A x|^2
-    lin = torch.einsum("btkij,btkji->btk", affine, cross)  # sum_n W y . A x
-    mse = (quad - 2 * lin + sq).sum(-1) / vertices.shape[1]  # (B, T)
-    return mse.clamp_min(eps).sqrt()
-
-
 def dual_quaternion_skinning(
     vertices: Tensor, weights: Tensor, centers: Tensor, transforms: Tensor, *, eps: float = 1e-8
 ) -> Tensor:

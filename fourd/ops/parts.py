@@ -1,12 +1,10 @@
 """Per-part summaries of a point sequence under soft part assignments (skinning weights).
 
-Used by the deformation representation's motion encoder (``motion_pooling: parts``): with point tracks in
-correspondence over time, a part's motion is visible in two weighted moments per frame,
-
-* the weighted centroid ``p_k^t = sum_n W_nk X_n^t / sum_n W_nk`` (the part's translation), and
-* the weighted cross-covariance ``H_k^t = sum_n W_nk (X_n^t - p_k^t)(X_n^0 - p_k^0)^T / sum_n W_nk``, divided
-  by the trace of the rest covariance ``H_k^0`` so that it does not scale with the part's size. For a part
-  that moves rigidly by R, ``H_k^t = R H_k^0`` (its polar factor is the Kabsch rotation).
+With point tracks in correspondence over time, a part's motion is visible in two weighted moments per frame: the
+weighted centroid ``p_k^t = sum_n W_nk X_n^t / sum_n W_nk`` (the part's translation) and the weighted
+cross-covariance ``H_k^t = sum_n W_nk (X_n^t - p_k^t)(X_n^0 - p_k^0)^T / sum_n W_nk``, whose polar factor is the
+part's best rotation (Kabsch). The skinning's part centres (Eq. 2) and the keyframe motion code
+(`fourd.nn.motion.keyframes`) are built on them.
 """
 
 from __future__ import annotations
@@ -16,7 +14,7 @@ from torch import Tensor
 
 from fourd.ops.shapes import check_shape
 
-__all__ = ["weighted_part_mean", "part_motion_statistics", "part_rigid_motion", "refine_part_motion", "nearest_rotation"]
+__all__ = ["weighted_part_mean", "part_rigid_motion", "refine_part_motion", "nearest_rotation"]
 
 
 def weighted_part_mean(values: Tensor, weights: Tensor, *, eps: float = 1e-8) -> Tensor:
@@ -57,34 +55,13 @@ def nearest_rotation(matrix: Tensor) -> Tensor:
     return (u * fix[..., None, :]) @ vh
 
 
-def part_motion_statistics(points: Tensor, weights: Tensor, *, eps: float = 1e-8) -> Tensor:
-    """Centroid and normalised cross-covariance of every part in every frame (see the module docstring).
-
-    Args:
-        points: (B, T, N, 3) float point tracks; frame 0 is the reference.
-        weights: (B, N, K) float soft assignments of the points to K parts.
-        eps: lower bound on a part's total weight and on the rest covariance's trace.
-    Returns:
-        (B, T, K, 12) float: ``[p_k^t (3), vec(H_k^t / tr H_k^0) (9, row-major)]``.
-    """
-    sizes: dict = {}
-    check_shape("points", points, ("B", "T", "N", 3), sizes, floating=True)
-    check_shape("weights", weights, ("B", "N", "K"), sizes, floating=True)
-    b, t = points.shape[:2]
-    centroid, cross = _centroid_and_cross(points, weights, eps)
-    scale = torch.diagonal(cross[:, 0], dim1=-2, dim2=-1).sum(-1).clamp_min(eps)  # (B, K) = tr H^0
-    cross = cross / scale[:, None, :, None, None]
-    return torch.cat([centroid, cross.reshape(b, t, -1, 9)], dim=-1)
-
-
 def part_rigid_motion(points: Tensor, weights: Tensor, *, eps: float = 1e-8) -> Tensor:
     """Each part's best rigid motion from frame 0 to every frame (weighted Kabsch), as features.
 
     For part k and frame t, ``R_k^t`` minimises ``sum_n W_nk |R (X_n^0 - p_k^0) - (X_n^t - p_k^t)|^2`` over
     rotations (the polar factor of the cross-covariance, by SVD with the reflection removed), and
-    ``d_k^t = p_k^t - p_k^0`` is the centroid's displacement. Unlike `part_motion_statistics` the features say
-    nothing of where the part is or of its shape, only how it moves, so a motion seen on one body reads the same on
-    another. Computed in float32 without gradient (an SVD of a degenerate part has no stable one); the skinning
+    ``d_k^t = p_k^t - p_k^0`` is the centroid's displacement. The features say nothing of where the part is or of
+    its shape, only how it moves, so a motion seen on one body reads the same on another. Computed in float32 without gradient (an SVD of a degenerate part has no stable one); the skinning
     weights still learn through the skinning.
 
     Args:

@@ -27,7 +27,8 @@ import numpy as np
 import torch
 
 from fourd.data.formats import MeshSequence, atomic_path
-from fourd.eval.metrics import completion_metrics, format_table2
+from fourd.eval.reconstruction import completion_metrics
+from fourd.eval.tables import format_table2
 
 log = logging.getLogger(__name__)
 
@@ -182,7 +183,7 @@ def evaluate_completion(stage1, dataset, *, resolution: int = 128,
     """Table 2 evaluation of completion checkpoints on a `FourDDataset` split.
 
     For each item (in order, the first ``max_items``): complete from its cached ``input_points`` (T, I, 3) at its
-    cached ``times`` (T,); compute `fourd.eval.metrics.completion_metrics` against its full ground-truth mesh
+    cached ``times`` (T,); compute `fourd.eval.reconstruction.completion_metrics` against its full ground-truth mesh
     sequence (``dataset.get_mesh``) and all its cached occupancy points / labels (T, Q, 3) / (T, Q).
 
     Written into ``out_dir`` (each atomically):

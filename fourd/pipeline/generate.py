@@ -65,7 +65,7 @@ def decode_sample(stage1, shape: torch.Tensor, motion: torch.Tensor, times: torc
     ``{"sequence": MeshSequence, "weights": (N, K) float32, "extract_seconds": float}`` and, in ``ours`` mode,
     ``"rig"``: the `RiggedMotion` (rest vertices, weights, centres, transforms) that skinned it.
 
-    ``mode="ours"``: one frame-0 extraction, skinned at every t (`Stage1.decode`, with the timing and weights).
+    ``mode="ours"``: one frame-0 extraction, skinned at every t (`Stage1.decode_rigged`: the one decode path).
     ``mode="per_frame"``: the timing baseline, one extraction per frame, each skinned with its own frame's
     transforms. An empty level set raises ValueError.
     """
@@ -76,14 +76,11 @@ def decode_sample(stage1, shape: torch.Tensor, motion: torch.Tensor, times: torc
     opts = dict(resolution=resolution, method=method, batch_points=batch_points, precision=precision)
     times = times.to(shape.device)
     if mode == "ours":
-        v0, faces, seconds = stage1.extract(shape, **opts)
-        rig = stage1.rig(v0)
-        verts = stage1.animate(v0, motion, times, rig=rig)
-        weights = rig.weights.cpu().numpy()
-        rigged = RiggedMotion(v0.cpu().numpy(), weights, rig.centers.cpu().numpy(),
-                              stage1.pose(motion, times, rig).cpu().numpy())
-        return {"sequence": MeshSequence(verts.cpu().numpy(), faces), "weights": weights,
-                "extract_seconds": seconds, "rig": rigged}
+        dec = stage1.decode_rigged(shape, motion, times, **opts)
+        weights = dec.rig.weights.cpu().numpy()
+        rigged = RiggedMotion(dec.rest_vertices.cpu().numpy(), weights, dec.rig.centers.cpu().numpy(),
+                              dec.transforms.cpu().numpy())
+        return {"sequence": dec.sequence, "weights": weights, "extract_seconds": dec.extract_seconds, "rig": rigged}
     frames, seconds, faces0, weights0 = [], 0.0, None, None
     for i in range(len(times)):
         v_t, f_t, s = stage1.extract(shape, **opts)  # a 4D field would be queried at times[i] here

@@ -120,7 +120,7 @@ def retarget(stage1, *, shape_source: Source, motion_source, num_frames: Optiona
     """Animate ``shape_source``'s mesh with ``motion_source``'s motion (see the module docstring).
 
     Args:
-        stage1: the frozen `fourd.pipeline.stage1.Stage1` (its SDF is only used for a shape latent and may be None).
+        stage1: the frozen `fourd.stage1.Stage1` (its SDF is only used for a shape latent and may be None).
         shape_source: a `MeshSequence` (frame 0 is used), a mesh file (.obj/.ply/.off/...), or s (Ds,) float.
         motion_source: a `MeshSequence` (vertices (T', N', 3), in the training cube) or m (K, Dm) float.
         num_frames: T of the output; None: the motion sequence's T', or 16 for a motion latent.

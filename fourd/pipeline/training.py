@@ -352,7 +352,7 @@ def train(cfg: DictConfig, run_dir: Optional[Path] = None, *, callbacks=()) -> d
         OmegaConf.to_yaml(cfg, resolve=True))
     if hasattr(module, "latents_file"):  # stage 2: encode the dataset with the frozen stage 1 first
         from fourd.data.datamodule import FourDDataModule
-        from fourd.pipeline.latents import ensure_latents
+        from fourd.pipeline.encoding import ensure_latents
 
         module.latents_file = module.latents_file or str(run_dir / "latents.npz")
         ensure_latents(module.latents_file, module.stage1, FourDDataModule(cfg.dataset, seed=cfg.seed, progress=False))

@@ -1,7 +1,7 @@
 """What every system shares: optimiser / scheduler from partial configs, the non-finite-loss guard, the config
 stored in each checkpoint (so a checkpoint rebuilds its own network) and safe loading from a checkpoint
 (``SDFModule.load_from_checkpoint(path)``, through `fourd.checkpoints`). Pictures and mesh metrics for TensorBoard
-are callbacks: `fourd.io.callbacks`, `fourd.eval.callbacks`."""
+are callbacks: `fourd.callbacks`."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ import lightning as L
 import torch
 
 from fourd.checkpoints import CheckpointError, checkpoint_file, instantiate, read_checkpoint
+from fourd.upgrade import upgrade_checkpoint
 
 
 class NonFiniteLossError(RuntimeError):
@@ -66,11 +67,12 @@ class BaseModule(L.LightningModule):
                              prefer: str = "best", **_ignored):
         """Rebuild the system a fourd checkpoint holds (a ``.ckpt`` file, or a run folder's one best checkpoint or
         ``last.ckpt`` with ``prefer="last"``) from its stored config, safely (every ``_target_`` allowlisted, no
-        pickles), load its weights strictly and return it in eval mode. Called on a subclass, the checkpoint
-        must hold that class. Anything else is a `CheckpointError` naming the file."""
+        pickles; an earlier layout through `fourd.upgrade`), load its weights strictly and return it in eval mode.
+        Called on a subclass, the checkpoint must hold that class. Anything else is a `CheckpointError` naming the
+        file."""
         file = checkpoint_file(checkpoint_path, prefer=prefer)
         expected = None if cls is BaseModule else f"{cls.__module__}.{cls.__qualname__}"
-        ckpt = read_checkpoint(file, map_location=map_location, expected_target=expected)
+        ckpt = upgrade_checkpoint(read_checkpoint(file, map_location=map_location, expected_target=expected), str(file))
         config = ckpt["fourd_config"]
         module = instantiate(config["model"], f"{file} (model)", **cls_of(config).checkpoint_objects(ckpt, str(file)))
         try:

@@ -1,6 +1,6 @@
 """`LatentDiffusionModule`: stage 2, diffusion over z = [s | m] encoded by the frozen stage-1 networks (Sec. 3.2).
 
-Stage 1 is a frozen submodule (`fourd.pipeline.stage1.Stage1`, as latent-diffusion holds its first stage): its
+Stage 1 is a frozen submodule (`fourd.stage1.Stage1`, as latent-diffusion holds its first stage): its
 weights are part of this system's state dict and its configs and provenance (source paths, sha256) are stored in
 the checkpoint's ``stage1`` section, so a stage-2 checkpoint decodes the same whatever later happens to the
 stage-1 run folders. The latent layout (shape_dim, num_parts, motion_dim) is read from the stage-1 networks.
@@ -16,7 +16,7 @@ from torch import nn
 
 from fourd.checkpoints import CheckpointError
 from fourd.diffusion import GaussianDiffusion
-from fourd.pipeline.stage1 import Stage1
+from fourd.stage1 import Stage1
 from fourd.systems.base import BaseModule
 
 

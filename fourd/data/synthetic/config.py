@@ -20,11 +20,11 @@ PLAN_MOTIONS: Dict[str, Tuple[str, ...]] = {
 HUMAN_SUBJECTS: Tuple[str, ...] = (
     "50002", "50004", "50007", "50009", "50020", "50021", "50022", "50025", "50026", "50027",
 )
+#: the humanoid motions (`fourd.data.synthetic.humans` animates each)
 HUMAN_MOTIONS: Tuple[str, ...] = (
     "jumping_jacks", "punching", "running_on_spot", "squats", "hips", "knees",
     "chicken_wings", "shake_arms", "one_leg_jump", "walking", "light_hopping_stiff",
 )
-
 
 
 @dataclass
@@ -86,9 +86,7 @@ class SyntheticConfig:
         unknown = [p for p in self.body_plans if p not in PLAN_MOTIONS]
         if unknown:
             raise ValueError(f"body_plans: unknown {unknown}; choose from {list(PLAN_MOTIONS)}")
-        from fourd.data.synthetic.humans import _HUMAN_MOTION_FNS  # lazy: humans imports this module
-
-        bad = [m for m in self.human_motions if m not in _HUMAN_MOTION_FNS]
+        bad = [m for m in self.human_motions if m not in HUMAN_MOTIONS]
         if bad:
             raise ValueError(f"human_motions: unknown {bad}; choose from {list(HUMAN_MOTIONS)}")
         if not 1 <= self.min_frames <= self.max_frames:

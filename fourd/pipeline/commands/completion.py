@@ -8,7 +8,7 @@ from pathlib import Path
 from fourd.data.datamodule import FourDDataModule
 from fourd.pipeline.commands import command_device
 from fourd.pipeline.complete import evaluate_completion
-from fourd.pipeline.stage1 import Stage1
+from fourd.stage1 import Stage1
 
 log = logging.getLogger(__name__)
 

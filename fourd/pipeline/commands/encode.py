@@ -8,13 +8,13 @@ import numpy as np
 import torch
 
 from fourd.data.datamodule import FourDDataModule
-from fourd.eval.metrics import chamfer_l1
+from fourd.eval.reconstruction import chamfer_l1
 from fourd.io.preview import save_comparison
 from fourd.ops.mesh_sdf import interpolate_surface, sample_surface
-from fourd.data.latents import read_latents
+from fourd.data.latent_file import read_latents
 from fourd.pipeline.commands import command_device
-from fourd.pipeline.latents import ensure_latents
-from fourd.pipeline.stage1 import Stage1
+from fourd.pipeline.encoding import ensure_latents
+from fourd.stage1 import Stage1
 
 
 def run(cfg, run_dir: Path) -> dict:

@@ -28,7 +28,7 @@ from fourd.io.export import MESH_EXTENSIONS, load_mesh
 from fourd.pipeline.commands import command_device
 from fourd.pipeline.commands.sample import append_jsonl, check_resolution, command_dataset, write_item
 from fourd.pipeline.retarget import retarget
-from fourd.pipeline.stage1 import Stage1
+from fourd.stage1 import Stage1
 
 
 class _Items:

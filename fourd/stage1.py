@@ -5,14 +5,16 @@ retargeting, completion, encoding and the stage-2 system all take.
     decode:  s, m, times -> ONE frame-0 mesh extraction -> rig of its vertices -> transforms at times -> LBS
 
 The chain rig -> encode -> animate lives on `fourd.nn.deformation.DeformationNet` (``rig``, ``encode``,
-``animate``); this object adds the SDF, loading from checkpoints (safely: `fourd.checkpoints`), unbatched
-conveniences and the provenance of the weights (each source checkpoint's path and sha256), which a stage-2
-checkpoint stores beside the embedded weights.
+``animate``); this object adds the SDF, loading from checkpoints (safely: `fourd.checkpoints`; earlier layouts
+through `fourd.upgrade`), unbatched conveniences and the provenance of the weights (each source checkpoint's path
+and sha256), which a stage-2 checkpoint stores beside the embedded weights. `decode` is the one decode path of a
+latent: sampling (`fourd.pipeline.generate`), the stage-2 system and its previews all take it.
 """
 
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 from typing import Dict, Optional, Tuple
 
 import numpy as np
@@ -21,12 +23,26 @@ from torch import Tensor, nn
 
 from fourd.checkpoints import CheckpointError, checkpoint_file, file_sha256, instantiate, read_checkpoint
 from fourd.data.formats import MeshSequence
-from fourd.nn.deformation import Rig
+from fourd.nn.skinning import Rig
+from fourd.upgrade import upgrade_checkpoint
 
-__all__ = ["Stage1", "STAGE1_SYSTEMS"]
+__all__ = ["Stage1", "Decoded", "STAGE1_SYSTEMS"]
 
 #: the LightningModule class each stage-1 checkpoint must hold
 STAGE1_SYSTEMS = {"sdf": "fourd.systems.sdf.SDFModule", "deformation": "fourd.systems.deformation.DeformationModule"}
+
+
+@dataclass
+class Decoded:
+    """One decoded latent: the `MeshSequence` (T, N, 3), the extracted rest vertices V^0 (N, 3) and their rig
+    (weights (N, K), centres (K, 3)), the part transforms (T, K, 7) that skinned them (tensors), and the seconds the
+    extraction took."""
+
+    sequence: MeshSequence
+    rest_vertices: Tensor
+    rig: Rig
+    transforms: Tensor
+    extract_seconds: float
 
 
 class Stage1(nn.Module):
@@ -58,7 +74,7 @@ class Stage1(nn.Module):
                 nets[key] = None
                 continue
             file = checkpoint_file(path, prefer=prefer)
-            ckpt = read_checkpoint(file, expected_target=STAGE1_SYSTEMS[key])
+            ckpt = upgrade_checkpoint(read_checkpoint(file, expected_target=STAGE1_SYSTEMS[key]), str(file))
             model = ckpt["fourd_config"]["model"]
             net = instantiate(model["net"], f"{file} (model.net)")
             state = {k[len("net."):]: v for k, v in ckpt["state_dict"].items() if k.startswith("net.")}
@@ -172,10 +188,23 @@ class Stage1(nn.Module):
     def decode(self, shape: Tensor, motion: Tensor, times: Tensor, *, resolution: int = 128,
                method: str = "hierarchical", batch_points: int = 65536, precision: str = "fp32") -> MeshSequence:
         """shape (Ds,), motion (K, Dm), times (T,) in [0, 1] -> `MeshSequence` (T, N, 3): one frame-0 extraction,
-        then :meth:`animate`. An empty level set is a ValueError."""
-        v0, faces, _ = self.extract(shape, resolution=resolution, method=method, batch_points=batch_points,
-                                    precision=precision)
-        return MeshSequence(self.animate(v0, motion, times).cpu().numpy(), faces)
+        the rig of its vertices, the transforms at ``times``, skinning. An empty level set is a ValueError."""
+        return self.decode_rigged(shape, motion, times, resolution=resolution, method=method,
+                                  batch_points=batch_points, precision=precision).sequence
+
+    @torch.inference_mode()
+    def decode_rigged(self, shape: Tensor, motion: Tensor, times: Tensor, *, resolution: int = 128,
+                      method: str = "hierarchical", batch_points: int = 65536, precision: str = "fp32") -> Decoded:
+        """:meth:`decode`, with the rig and transforms it skinned with and the extraction's time (`Decoded`)."""
+        times = torch.as_tensor(times, dtype=torch.float32, device=shape.device)
+        if times.ndim != 1 or len(times) < 1:
+            raise ValueError(f"times must have shape (T,) with T >= 1, got {tuple(times.shape)}")
+        v0, faces, seconds = self.extract(shape, resolution=resolution, method=method, batch_points=batch_points,
+                                          precision=precision)
+        rig = self.rig(v0)
+        transforms = self.pose(motion, times, rig)  # (T, K, 7)
+        verts = self.deformation.deform(v0[None], rig.weights[None], rig.centers[None], transforms[None])[0]
+        return Decoded(MeshSequence(verts.cpu().numpy(), faces), v0, rig, transforms, seconds)
 
     def _points(self, v: Tensor, name: str) -> Tensor:
         v = torch.as_tensor(v, dtype=torch.float32, device=self.device)

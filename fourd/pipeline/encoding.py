@@ -1,5 +1,5 @@
 """Encoding dataset splits into stage-2 latents with a frozen `Stage1` (reading and writing the file:
-`fourd.data.latents`)."""
+`fourd.data.latent_file`)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from typing import Dict, Sequence
 import numpy as np
 import torch
 
-from fourd.data.latents import latents_match, write_latents
+from fourd.data.latent_file import latents_match, write_latents
 
 __all__ = ["encode_dataset", "ensure_latents"]
 

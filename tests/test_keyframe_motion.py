@@ -1,4 +1,4 @@
-"""The closed-form motion code (``motion_code: rigid_keyframes``), its pieces, and the part-rigid residual."""
+"""The closed-form keyframe motion code (`fourd.nn.motion.keyframes`, ``motion=keyframes``) and its pieces."""
 
 from __future__ import annotations
 
@@ -6,11 +6,9 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from fourd.nn import DeformationNet
-from fourd.nn.deformation import keyframe_weights
-from fourd.ops.lbs import part_rigid_residual, transforms_to_affine
+from fourd.nn import DeformationNet, KeyframeMotion, LearnedMotion
+from fourd.nn.motion.keyframes import keyframe_weights
 from fourd.ops.rotations import axis_angle_to_quaternion, quaternion_to_axis_angle, quaternion_to_matrix
-from fourd.systems.deformation import DeformationModule
 
 TINY = dict(num_parts=2, plane_channels=4, plane_resolution=8, encoder_hidden=8, encoder_blocks=2, encoder_unet=False,
             classifier_hidden=[16])
@@ -68,16 +66,16 @@ def _two_part_motion(frames: int, seed: int = 0):
     return torch.stack(out)[None], labels, t[None]
 
 
-def test_rigid_keyframes_code_reproduces_rigid_parts_exactly():
+def test_keyframe_code_reproduces_rigid_parts_exactly():
     """With one-hot skinning on two rigidly moving parts, the closed-form code skins the rest pose back onto every
     frame; keyframes interpolate between frames; the code has 6 numbers per keyframe; nothing of g_m or g_trans is
     built."""
     torch.manual_seed(0)
-    net = DeformationNet(**TINY, latent_dim=6 * 5, motion_code="rigid_keyframes", keyframes=5)
-    assert net.motion_encoder is None and not hasattr(net, "gru") and not hasattr(net, "transform_decoder")
+    net = DeformationNet(**TINY, motion=KeyframeMotion(keyframes=5))
+    assert list(net.motion.parameters()) == [] and net.latent_dim == 30
     tracks, labels, times = _two_part_motion(5)
     weights = torch.nn.functional.one_hot(labels, 2).float()[None]
-    from fourd.nn.deformation import Rig, part_centers
+    from fourd.nn.skinning import Rig, part_centers
 
     rig = Rig(weights, part_centers(tracks[:, 0], weights))
     code = net.encode(tracks, rig)
@@ -96,59 +94,33 @@ def test_rigid_keyframes_code_reproduces_rigid_parts_exactly():
     assert (between[:, 1::2] - tracks9[:, 1::2]).norm(dim=-1).max() < 0.02  # a chord of a small arc
 
 
-def test_rigid_keyframes_trains_the_rig_and_checks_its_width():
-    """The only parameters are the skinning predictor's and they learn through the skinning; latent_dim must be
-    6 * keyframes; the paper's default stays the learned code."""
+def test_keyframe_code_trains_the_rig_and_checks_its_settings():
+    """The only parameters are the skinning predictor's and they learn through the skinning; the width is
+    6 * keyframes, derived; the paper's default stays the learned code; the code reads the tracks' own weights."""
     torch.manual_seed(0)
-    net = DeformationNet(**TINY, latent_dim=18, motion_code="rigid_keyframes", keyframes=3)
+    net = DeformationNet(**TINY, motion=KeyframeMotion(keyframes=3))
+    assert net.latent_dim == 18
     tracks, _, times = _two_part_motion(3)
     out = net(tracks, times)
     out["vertices"].sub(tracks).norm(dim=-1).mean().backward()
-    grads = [p.grad for p in net.classifier.parameters()]
+    grads = [p.grad for p in net.skinning_predictor.classifier.parameters()]
     assert all(gr is not None for gr in grads) and sum(float(gr.abs().sum()) for gr in grads) > 0
-    with pytest.raises(ValueError, match="6 \\* keyframes"):
-        DeformationNet(**TINY, latent_dim=17, motion_code="rigid_keyframes", keyframes=3)
-    with pytest.raises(ValueError, match="motion_code"):
-        DeformationNet(**TINY, latent_dim=8, motion_code="fixed")
-    assert DeformationNet(**TINY, latent_dim=8).motion_code == "learned"
+    for bad, match in [(dict(keyframes=0), "keyframes"), (dict(code_sweeps=-1), "code_sweeps")]:
+        with pytest.raises(ValueError, match=match):
+            KeyframeMotion(**bad)
+    assert isinstance(DeformationNet(**TINY).motion, LearnedMotion)
+    from fourd.nn.skinning import Rig
+
+    with pytest.raises(ValueError, match="rig.weights"):
+        net.motion.encode(tracks, Rig(None, out["centers"].detach()))
+    # other points than the rig's (completion): their weights are predicted from their own frame 0
+    other = tracks[:, :, ::2]
+    with torch.no_grad():
+        want = net.motion.encode(other, Rig(net.skinning_weights(other[:, 0]), out["centers"]))
+        torch.testing.assert_close(net.encode(other, net.rig(tracks[:, 0]), same_points=False), want)
 
 
-def test_part_rigid_residual_matches_naive():
-    g = torch.Generator().manual_seed(1)
-    b, t, n, k = 2, 3, 20, 4
-    v = torch.randn(b, n, 3, generator=g, dtype=torch.float64)
-    w = torch.randn(b, n, k, generator=g, dtype=torch.float64).softmax(-1)
-    c = torch.randn(b, k, 3, generator=g, dtype=torch.float64)
-    tr = torch.randn(b, t, k, 7, generator=g, dtype=torch.float64)
-    target = torch.randn(b, t, n, 3, generator=g, dtype=torch.float64)
-    affine = transforms_to_affine(c, tr)
-    ref = torch.zeros(b, t, dtype=torch.float64)
-    for bi in range(b):
-        for ti in range(t):
-            for ni in range(n):
-                for ki in range(k):
-                    moved = affine[bi, ti, ki, :, :3] @ v[bi, ni] + affine[bi, ti, ki, :, 3]
-                    ref[bi, ti] += w[bi, ni, ki] * (moved - target[bi, ti, ni]).pow(2).sum() / n
-    torch.testing.assert_close(part_rigid_residual(v, w, c, tr, target), ref.sqrt(), atol=1e-10, rtol=1e-10)
-    with pytest.raises(ValueError, match="target"):
-        part_rigid_residual(v, w, c, tr, target[:, :, :5])
-
-
-def test_part_rigid_weight_adds_the_residual_and_is_off_by_default():
-    torch.manual_seed(0)
-    net = DeformationNet(**TINY, latent_dim=8, decoder_layers=2, decoder_hidden=16)
-    tracks, _, times = _two_part_motion(3)
-    batch = {"vertices": tracks, "times": times}
-    off = DeformationModule(net, optimizer=torch.optim.Adam).losses(batch)[0]
-    assert "part_rigid" not in off
-    on = DeformationModule(net, optimizer=torch.optim.Adam, part_rigid_weight=2.0).losses(batch)[0]
-    assert float(on["part_rigid"].detach()) > 0
-    torch.testing.assert_close(on["loss"], off["loss"] + 2.0 * on["part_rigid"])
-    with pytest.raises(ValueError, match="part_rigid_weight"):
-        DeformationModule(net, optimizer=torch.optim.Adam, part_rigid_weight=-1)
-
-
-def test_rigid_keyframes_runs_through_training_stage2_and_retargeting(tiny_checkpoints, tmp_path):
+def test_keyframe_code_runs_through_training_stage2_and_retargeting(tiny_checkpoints, tmp_path):
     """The quickstart's motion code end to end at tiny sizes: train.py trains its rig, stage 2 trains on its latent
     layout (4 parts x 6 * keyframes), its checkpoint loads safely back into the same net, generation skins with it,
     and a motion retargeted from a rigidly moving sequence moves the new shape the same way."""
@@ -157,25 +129,24 @@ def test_rigid_keyframes_runs_through_training_stage2_and_retargeting(tiny_check
     from hydra import compose as hydra_compose
     from hydra import initialize_config_dir
 
-    from conftest import CONF_DIR, TINY_DEFORMATION, TINY_DIFFUSION
+    from conftest import CONF_DIR, TINY_DIFFUSION, TINY_KEYFRAMES
     from fourd.data.formats import MeshSequence
     from fourd.pipeline.generate import generate
     from fourd.pipeline.retarget import retarget
-    from fourd.pipeline.stage1 import Stage1
+    from fourd.stage1 import Stage1
     from fourd.pipeline.training import train
     from fourd.systems.diffusion import LatentDiffusionModule
 
     base = tiny_checkpoints["base"]
-    code = ["model.net.motion_code=rigid_keyframes", "model.net.keyframes=3", "model.net.latent_dim=18"]
     with initialize_config_dir(CONF_DIR, version_base="1.3"):
-        dfm = train(hydra_compose("train", base + ["model=deformation"] + TINY_DEFORMATION + code),
+        dfm = train(hydra_compose("train", base + ["model=deformation"] + TINY_KEYFRAMES),
                     tmp_path / "deformation")["last"]
         stage1 = [f"model.stage1.sdf={tiny_checkpoints['sdf']}", f"model.stage1.deformation={dfm}"]
         diff = train(hydra_compose("train", base + ["model=diffusion"] + TINY_DIFFUSION + stage1),
                      tmp_path / "diffusion")["last"]
     module = LatentDiffusionModule.load_from_checkpoint(diff)
     assert module.latent_dim == 16 + 4 * 18
-    assert module.stage1.deformation.motion_code == "rigid_keyframes"
+    assert isinstance(module.stage1.deformation.motion, KeyframeMotion)
     for s in generate(module, 1, num_frames=4, resolution=16):
         assert s.error is not None or s.sequence.num_frames == 4
     rig_net = Stage1.from_checkpoints(None, dfm)

@@ -13,9 +13,9 @@ import lightning as L
 import numpy as np
 import torch
 
+from fourd.callbacks.drawing import drawing_epoch, log_image, log_mesh, tensorboard, val_dataset
 from fourd.data.formats import MeshSequence
-from fourd.eval.metrics import chamfer_l1, iou_from_mesh
-from fourd.io.callbacks import drawing_epoch, log_image, log_mesh, tensorboard, val_dataset
+from fourd.eval.reconstruction import chamfer_l1, iou_from_mesh
 from fourd.io.preview import comparison_image
 from fourd.ops.mesh_sdf import interpolate_surface, sample_surface
 
