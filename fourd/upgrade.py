@@ -112,7 +112,7 @@ def _upgrade_weights(state: Dict[str, Any], prefix: str) -> Dict[str, Any]:
 def upgrade_checkpoint(ckpt: Dict[str, Any], source: str) -> Dict[str, Any]:
     """A read fourd checkpoint (`fourd.checkpoints.read_checkpoint`) in today's layout: a stage-1 system's model and
     network config and weights, or a stage-2 checkpoint's embedded stage-1 configs and weights. A shallow copy when
-    anything changed; ``ckpt`` itself is not modified."""
+    anything changed; ``ckpt`` itself (unmodified) when it is in today's layout already."""
     config = ckpt["fourd_config"]
     model = config["model"]
     state = ckpt["state_dict"]
@@ -133,8 +133,12 @@ def upgrade_checkpoint(ckpt: Dict[str, Any], source: str) -> Dict[str, Any]:
                 if _is_earlier_deformation(entry["config"]):
                     state = _upgrade_weights(state, f"stage1.{key}.")
                 entry["config"] = upgrade_net(entry["config"], source, f"stage1.{key}.config.")
+    if new_model == model:
+        new_model = None
+    if stage1 == ckpt.get("stage1"):
+        stage1 = ckpt.get("stage1")
     if new_model is None and stage1 is ckpt.get("stage1") and state is ckpt["state_dict"]:
-        return ckpt
+        return ckpt  # today's layout
     out = dict(ckpt)
     out["state_dict"] = state
     if new_model is not None:

@@ -88,6 +88,14 @@ def test_earlier_stage1_checkpoints_load_into_the_same_networks(tiny_checkpoints
     assert "part_rigid_weight" not in module.hparams and module.net.latent_dim == now.deformation.latent_dim
 
 
+def test_checkpoints_of_todays_layout_are_returned_as_they_are(tiny_checkpoints):
+    from fourd.checkpoints import read_checkpoint
+
+    for key in ("sdf", "deformation", "diffusion"):
+        ckpt = read_checkpoint(tiny_checkpoints[key])
+        assert upgrade_checkpoint(ckpt, "x") is ckpt
+
+
 def test_earlier_stage2_checkpoint_samples_the_same(tiny_checkpoints, tmp_path):
     old = earlier_checkpoint(tiny_checkpoints["diffusion"], tmp_path / "diffusion.ckpt")
     stored = torch.load(old, weights_only=True)["stage1"]["deformation"]["config"]
@@ -112,8 +120,7 @@ def test_keyframe_code_of_the_earlier_layout():
     assert list(out["state_dict"]) == ["net.skinning_predictor.classifier.0.weight"]
     assert ckpt["fourd_config"]["model"]["net"] is net and "motion" not in net  # the read checkpoint is untouched
     assert out["fourd_config"]["model"]["augment_mirror"] == 0.5  # an option that stays
-    today = upgrade_checkpoint(out, "new.ckpt")
-    assert today["fourd_config"]["model"]["net"] == new and list(today["state_dict"]) == list(out["state_dict"])
+    assert upgrade_checkpoint(out, "new.ckpt") is out  # today's layout: returned as it is
 
 
 @pytest.mark.parametrize("where,key,value", [
