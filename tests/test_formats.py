@@ -286,9 +286,13 @@ def test_fifo_and_devices_are_refused_without_blocking(tmp_path):
     os.mkfifo(fifo)
     dev = tmp_path / "zero.anime"
     dev.symlink_to("/dev/zero")
-    for path, kind in ((fifo, "a FIFO"), (dev, "a character device")):
+    dangling = tmp_path / "gone.anime"
+    dangling.symlink_to(tmp_path / "nowhere.anime")
+    for path, kind in ((fifo, r"not a regular file \(a FIFO\)$"),
+                       (dev, r"not a regular file \(a character device\) \(a symbolic link to '/dev/zero'\)"),
+                       (dangling, r"cannot read: No such file or directory \(a symbolic link to '.*nowhere.anime'\)")):
         start = time.perf_counter()
-        with pytest.raises(FormatError, match=f"not a regular file \\({kind}\\)"):
+        with pytest.raises(FormatError, match=kind):
             read_anime(path)
         assert time.perf_counter() - start < 1.0
 

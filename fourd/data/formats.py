@@ -5,12 +5,15 @@
 * D-FAUST registrations hdf5: one dataset ``'<subject>_<motion>'`` of shape ``(N, 3, T)`` per sequence and one shared
   dataset ``'faces'`` of shape ``(F, 3)``.
 * a sequence ``.npz`` (custom data): ``vertices`` ``(T, N, 3)`` float and ``faces`` ``(F, 3)`` integer, no pickles.
-* a mesh folder (custom data): ``<sequence>/<frame>.obj`` or ``.ply``, one mesh per frame, every frame with the same
-  vertex count and face list; frames in natural order of their file names (``2.obj`` before ``10.obj``).
+* a mesh folder (custom data): ``<sequence>/<frame>.obj`` or ``.ply`` (any case), one mesh per frame, every frame with
+  the same vertex count and face list; frames in the order of the numbers in their file names, read as decimals
+  (``2.obj`` before ``10.obj``, ``t0.25`` before ``t0.5``); two names with the same numbers (``1.obj``, ``01.obj``)
+  are an error. OBJ text is parsed by `fourd.data.obj` (memory a small multiple of the file's size).
 
 Every malformed input raises `FormatError`, whose message names the file and what is wrong. Sizes are checked against
 the file before anything is allocated, so a header that claims 10^9 vertices fails at once, and every reader takes a
-``max_bytes`` cap on the decoded sequence. Only regular files are opened (a FIFO or device named ``*.anime`` is
+``max_bytes`` cap on the decoded sequence (counted at the bytes each element really takes: 8 for float64, at least the
+4 of float32). Only regular files are opened (a FIFO or device named ``*.anime`` is
 refused without blocking). hdf5 external storage, external links and virtual datasets are refused unless they point
 inside ``root``. Writers go through a temporary file and ``os.replace``, so a crash never leaves a half-written file
 under the final name, and the final file gets the usual ``0666 & ~umask`` mode.
@@ -24,11 +27,14 @@ import stat
 import tempfile
 import zipfile
 from dataclasses import dataclass
+from decimal import Decimal
 from pathlib import Path
 from typing import Dict, Iterable, List, Optional
 
 import numpy as np
 import trimesh
+
+from fourd.data.obj import ObjError, parse_obj
 
 __all__ = [
     "FormatError",
@@ -145,11 +151,11 @@ def open_regular(path, max_bytes: Optional[int] = None):
     try:
         fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
     except OSError as exc:
-        raise FormatError(path, f"cannot read: {exc.strerror or exc}") from exc
+        raise FormatError(path, f"cannot read: {exc.strerror or exc}{link_note(path)}") from exc
     info = os.fstat(fd)
     if not stat.S_ISREG(info.st_mode):
         os.close(fd)
-        raise FormatError(path, f"not a regular file ({file_kind(info.st_mode)})")
+        raise FormatError(path, not_regular(path, info.st_mode))
     if max_bytes is not None and info.st_size > max_bytes:
         os.close(fd)
         raise FormatError(path, f"file has {info.st_size} bytes, more than the limit of {max_bytes} "
@@ -159,12 +165,31 @@ def open_regular(path, max_bytes: Optional[int] = None):
     return os.fdopen(fd, "rb")
 
 
+def link_note(path) -> str:
+    """`` (a symbolic link to '<target>')`` when ``path`` is a symbolic link, else ``""``."""
+    try:
+        return f" (a symbolic link to {os.readlink(path)!r})" if os.path.islink(path) else ""
+    except OSError:
+        return " (a symbolic link)"
+
+
+def not_regular(path, mode: int) -> str:
+    """Why ``path`` of stat mode ``mode`` (its target's, for a link) is refused: "not a regular file (a FIFO)",
+    with the link's target when it is a symbolic link."""
+    return f"not a regular file ({file_kind(mode)}){link_note(path)}"
+
+
 def file_kind(mode: int) -> str:
     for test, kind in ((stat.S_ISFIFO, "a FIFO"), (stat.S_ISSOCK, "a socket"), (stat.S_ISCHR, "a character device"),
                        (stat.S_ISBLK, "a block device"), (stat.S_ISDIR, "a directory")):
         if test(mode):
             return kind
     return "not a regular file"
+
+
+def decoded_bytes(shape, itemsize: int) -> int:
+    """Bytes of an array of ``shape`` with elements of ``itemsize`` bytes (float64 count, no int overflow)."""
+    return int(np.prod(shape, dtype=np.float64)) * int(itemsize)
 
 
 def _check_size(path, what: str, num_bytes: int, max_bytes: Optional[int]) -> None:
@@ -284,11 +309,12 @@ def _link_target(path: Path, h5, name: str, root: Path):
         raise FormatError(path, f"{name!r} cannot be opened ({exc})") from exc
 
 
-def _check_storage(path: Path, name: str, ds, root: Path, max_bytes: Optional[int]) -> None:
+def _check_storage(path: Path, name: str, ds, root: Path, max_bytes: Optional[int], min_itemsize: int) -> None:
     """Refuse, before reading: external raw storage or virtual sources outside ``root``, a decoded size over
-    ``max_bytes``, and declared data that the file does not hold (unwritten chunks, a short contiguous block)."""
-    n_bytes = int(np.prod(ds.shape, dtype=np.float64)) * 4
-    _check_size(path, f"dataset {name!r} of shape {ds.shape}", n_bytes, max_bytes)
+    ``max_bytes`` (elements counted at their own size, at least ``min_itemsize``: the size they are converted to),
+    and declared data that the file does not hold (unwritten chunks, a short contiguous block)."""
+    _check_size(path, f"dataset {name!r} of shape {ds.shape} ({ds.dtype})",
+                decoded_bytes(ds.shape, max(ds.dtype.itemsize, min_itemsize)), max_bytes)
     if ds.external:
         for file_name, _, _ in ds.external:
             target = Path(os.fsdecode(file_name))
@@ -348,8 +374,8 @@ def read_dfaust(path, key: str, *, root=None, max_bytes: Optional[int] = None) -
             raise FormatError(path, f"dataset 'faces' has dtype {fds.dtype}; expected integers")
         if vds.dtype.kind != "f":
             raise FormatError(path, f"dataset {key!r} has dtype {vds.dtype}; expected floats")
-        _check_storage(path, "faces", fds, root, max_bytes)
-        _check_storage(path, key, vds, root, max_bytes)
+        _check_storage(path, "faces", fds, root, max_bytes, 8)
+        _check_storage(path, key, vds, root, max_bytes, 4)
         try:
             faces = fds[()].astype(np.int64)
             raw = vds[()]
@@ -414,10 +440,10 @@ def read_npz_sequence(path, *, max_bytes: Optional[int] = None) -> MeshSequence:
                     raise FormatError(path, f"array 'vertices' has dtype {vdtype}; expected floats")
                 if fdtype.kind not in "iu":
                     raise FormatError(path, f"array 'faces' has dtype {fdtype}; expected integers")
-                _check_size(path, f"array 'vertices' of shape {vshape}", int(np.prod(vshape, dtype=np.float64)) * 4,
-                            max_bytes)
-                _check_size(path, f"array 'faces' of shape {fshape}", int(np.prod(fshape, dtype=np.float64)) * 8,
-                            max_bytes)
+                _check_size(path, f"array 'vertices' of shape {vshape} ({vdtype})",
+                            decoded_bytes(vshape, max(vdtype.itemsize, 4)), max_bytes)
+                _check_size(path, f"array 'faces' of shape {fshape} ({fdtype})",
+                            decoded_bytes(fshape, max(fdtype.itemsize, 8)), max_bytes)
                 arrays = {}
                 for name in ("vertices", "faces"):
                     with zf.open(f"{name}.npy") as member:
@@ -441,43 +467,42 @@ def write_npz_sequence(path, seq: MeshSequence) -> None:
 
 
 # ------------------------------------------------------------------------------------------------- mesh folders
-def _natural_key(path: Path):
-    return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", path.stem)]
+_NUMBER = re.compile(r"(\d+(?:\.\d+)?)")
+
+
+def frame_key(name: str) -> tuple:
+    """Sort key of a frame file's stem: its text between numbers, and each number (digits with an optional decimal
+    part) by value, so ``2`` < ``10`` and ``t0.25`` < ``t0.5``; ``1``, ``01`` and ``1.0`` have one key."""
+    parts = _NUMBER.split(name)
+    return tuple(Decimal(p) if i % 2 else p for i, p in enumerate(parts))
 
 
 def mesh_frames(folder) -> List[Path]:
-    """The frame files of a mesh folder (``*.obj`` or ``*.ply`` directly inside it), in natural order."""
-    return sorted((p for p in Path(folder).iterdir() if p.suffix.lower() in MESH_SUFFIXES), key=_natural_key)
-
-
-def _parse_obj(path: Path, data: bytes):
-    """Vertices (N, 3) float64 and triangles (F, 3) of an OBJ (``v`` and ``f`` lines; polygons fanned)."""
-    verts, faces = [], []
-    for number, line in enumerate(data.decode("utf-8", errors="replace").splitlines(), 1):
-        parts = line.split()
-        if not parts:
-            continue
-        try:
-            if parts[0] == "v":
-                verts.append([float(x) for x in parts[1:4]])
-                if len(verts[-1]) != 3:
-                    raise ValueError("a vertex needs 3 coordinates")
-            elif parts[0] == "f":
-                idx = [int(p.split("/")[0]) for p in parts[1:]]
-                if len(idx) < 3:
-                    raise ValueError("a face needs 3 or more vertices")
-                idx = [i - 1 if i > 0 else len(verts) + i for i in idx]
-                faces.extend([idx[0], idx[k], idx[k + 1]] for k in range(1, len(idx) - 1))
-        except ValueError as exc:
-            raise FormatError(path, f"line {number}: {exc} ({line.strip()[:60]!r})") from None
-    return np.array(verts, np.float64).reshape(-1, 3), np.array(faces, np.int64).reshape(-1, 3)
+    """The frame files of a mesh folder (``*.obj`` or ``*.ply`` in any case, directly inside it), ordered by
+    `frame_key`; two files with one key (``1.obj``, ``01.obj``) are a `FormatError` naming them."""
+    folder = Path(folder)
+    frames = sorted((p for p in folder.iterdir() if p.suffix.lower() in MESH_SUFFIXES), key=lambda p: p.name)
+    keyed = sorted(((frame_key(p.stem), p) for p in frames), key=lambda kp: kp[0])
+    for (k1, p1), (k2, _) in zip(keyed, keyed[1:]):
+        if k1 == k2:
+            tied = [p.name for k, p in keyed if k == k1]
+            raise FormatError(folder, f"frames {', '.join(tied)} have the same numbers in their names, so their order "
+                                      "is unknown; rename them (frames are ordered by the numbers in their names)")
+    return [p for _, p in keyed]
 
 
 def _read_frame(path: Path, max_bytes: Optional[int]):
+    """Vertices (N, 3) float64 and triangles (F, 3) int64 of one frame file."""
     with open_regular(path, max_bytes) as fh:
-        data = fh.read()
+        try:
+            data = fh.read()
+        except OSError as exc:
+            raise FormatError(path, f"cannot read: {exc.strerror or exc}") from exc
     if path.suffix.lower() == ".obj":
-        return _parse_obj(path, data)
+        try:
+            return parse_obj(data)
+        except ObjError as exc:
+            raise FormatError(path, str(exc)) from None
     import io
 
     try:
@@ -488,7 +513,10 @@ def _read_frame(path: Path, max_bytes: Optional[int]):
 
 
 def read_mesh_folder(folder, *, max_bytes: Optional[int] = None) -> MeshSequence:
-    """Read a folder of per-frame meshes (``<frame>.obj`` / ``.ply``, natural order) sharing one face list."""
+    """Read a folder of per-frame meshes (``<frame>.obj`` / ``.ply``, ordered by `frame_key`) sharing one face list.
+
+    The sequence (T, N, 3) float32 is allocated once frame 0 gives N, after the size check; each frame is then
+    parsed and copied in, so at most one frame is held in float64."""
     folder = Path(folder)
     frames = mesh_frames(folder) if folder.is_dir() else []
     if not frames:
@@ -496,24 +524,26 @@ def read_mesh_folder(folder, *, max_bytes: Optional[int] = None) -> MeshSequence
     suffixes = {p.suffix.lower() for p in frames}
     if len(suffixes) > 1:
         raise FormatError(folder, f"mixes frame formats {sorted(suffixes)}; use one")
-    verts, faces = [], None
-    for frame in frames:
+    vertices, faces = None, None
+    for t, frame in enumerate(frames):
         v, f = _read_frame(frame, max_bytes)
         if len(v) == 0 or len(f) == 0:
             raise FormatError(frame, f"has {len(v)} vertices and {len(f)} faces; a frame needs both")
         if faces is None:
             faces = f
             _check_faces(frame, faces, len(v))
-        elif len(v) != len(verts[0]):
-            raise FormatError(frame, f"has {len(v)} vertices but {frames[0].name} has {len(verts[0])}; every frame "
+            _check_size(folder, f"{len(frames)} frames x {len(v)} vertices", decoded_bytes((len(frames), len(v), 3), 4),
+                        max_bytes)
+            vertices = np.empty((len(frames), len(v), 3), np.float32)
+        elif len(v) != vertices.shape[1]:
+            raise FormatError(frame, f"has {len(v)} vertices but {frames[0].name} has {vertices.shape[1]}; every frame "
                                      "needs the same vertices (fixed topology)")
         elif f.shape != faces.shape or not np.array_equal(f, faces):
             raise FormatError(frame, f"has a different face list from {frames[0].name}; every frame needs the same one")
-        verts.append(v)
-        _check_size(folder, f"{len(verts)} frames x {len(v)} vertices", len(verts) * len(v) * 12, max_bytes)
-    raw = np.stack(verts)
-    _check_finite(folder, "vertices", raw)
-    return MeshSequence(_to_float32(folder, "vertices", raw), faces)
+        _check_finite(frame, "vertices", v)
+        vertices[t] = _to_float32(frame, "vertices", v)
+        del v, f
+    return MeshSequence(vertices, faces)
 
 
 def write_mesh_folder(folder, seq: MeshSequence, *, file_type: str = "obj") -> List[Path]:

@@ -3,14 +3,15 @@
 Sign comes from the generalised winding number (libigl ``fast_winding_number``), distance from the exact
 point-to-triangle distance (libigl ``point_mesh_squared_distance``). Unlike libigl's winding-number modes of
 ``signed_distance`` this keeps exact distances on open meshes (DeformingThings4D meshes often are).
-Negative inside, positive outside.
+Negative inside, positive outside. The sign is only meaningful inside a closed surface: `boundary_edges` counts the
+edges of an open one.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["winding_number", "mesh_signed_distance", "sample_surface", "interpolate_surface"]
+__all__ = ["winding_number", "mesh_signed_distance", "sample_surface", "interpolate_surface", "boundary_edges"]
 
 
 def _mesh_arrays(vertices, faces):
@@ -87,3 +88,22 @@ def interpolate_surface(
     """Points (..., P, 3) at ``barycentric`` (P, 3) in faces ``face_index`` (P,) of vertices (..., N, 3)."""
     corners = vertices[..., faces[face_index], :]  # (..., P, 3, 3)
     return np.einsum("...pij,pi->...pj", corners, barycentric.astype(vertices.dtype))
+
+
+def boundary_edges(faces: np.ndarray) -> int:
+    """Edges used by exactly one triangle of ``faces`` (F, 3) int: 0 for a watertight surface, the length of its
+    holes' rims and open borders (in edges) otherwise. Edges are undirected; an edge of a degenerate triangle between a
+    vertex and itself is not counted."""
+    f = np.asarray(faces)
+    if f.ndim != 2 or f.shape[1] != 3 or f.dtype.kind not in "iu":
+        raise ValueError(f"faces must be (F, 3) integers, got {f.shape} {f.dtype}")
+    if not len(f):
+        return 0
+    if f.min() < 0:
+        raise ValueError(f"faces must be >= 0, got min {int(f.min())}")
+    f = f.astype(np.int64)
+    edges = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+    edges = edges[edges[:, 0] != edges[:, 1]]
+    key = edges[:, 0] * (int(f.max()) + 1) + edges[:, 1]
+    _, counts = np.unique(key, return_counts=True)
+    return int((counts == 1).sum())
