@@ -6,17 +6,18 @@ into triangles; a negative index counts back from the vertices defined so far, a
 (``vt``, ``vn``, ``g``, ``usemtl``, comments ...) is skipped. Lines end at ``\\n``, ``\\r`` or ``\\r\\n``; leading
 blanks are allowed. A UTF-8 byte-order mark is skipped; UTF-16 text and NUL bytes are refused.
 
-The vectorised reader (`parse_obj`) holds a few byte masks and the parsed numbers: a small multiple of the file's
-size, where a list of Python floats per vertex takes about 15 times it. A file it cannot vouch for (a comment after a
-vertex, an odd token) goes to the line-by-line reader (`parse_obj_lines`, same result, its numbers in flat arrays),
-which also names the first bad line.
+The vectorised reader (`parse_obj`) holds the file, the parsed numbers (about the file's size again), the text of
+one kind of line, a few integers per line, and byte masks of one chunk (`_CHUNK`) at a time: a few times the file's
+size, where lists of Python floats and ints take about ten times it (benchmarks/obj_memory.py measures both). A file
+it cannot vouch for (a comment after a vertex, an odd token) goes to the line-by-line reader (`parse_obj_lines`, same
+result, its numbers in flat arrays), which also names the first bad line.
 """
 
 from __future__ import annotations
 
 import re
 from array import array
-from typing import Optional, Tuple
+from typing import List, Optional, Tuple
 
 import numpy as np
 
@@ -26,6 +27,7 @@ _BLANKS = b" \t\x0b\x0c"
 _BREAKS = b"\n\r"
 _IS_BLANK = np.zeros(256, bool)
 _IS_BLANK[list(_BLANKS + _BREAKS)] = True
+_IS_SOLID = ~_IS_BLANK
 _IS_BREAK = np.zeros(256, bool)
 _IS_BREAK[list(_BREAKS)] = True
 _IS_INDENT = np.zeros(256, bool)
@@ -36,6 +38,8 @@ _UTF8_BOM = b"\xef\xbb\xbf"
 _MAX_INDENT = 64
 #: characters of a '/vt/vn' tail the vectorised reader blanks before it hands the file on
 _MAX_SLASH_TAIL = 64
+#: bytes of text the vectorised reader masks at a time
+_CHUNK = 1 << 20
 
 
 class ObjError(ValueError):
@@ -93,12 +97,20 @@ def parse_obj_lines(data: bytes) -> Tuple[np.ndarray, np.ndarray]:
 
 
 # ------------------------------------------------------------------------------------------------- vectorised
+def _chunks(begins: np.ndarray, total: int) -> List[Tuple[int, int]]:
+    """Line index ranges [lo, hi) of about `_CHUNK` bytes each, for lines starting at ``begins`` (K,) sorted, in a
+    text of ``total`` bytes: the temporary masks of the vectorised reader are a chunk's size, not the file's."""
+    cuts = np.unique(np.concatenate([np.searchsorted(begins, np.arange(0, total, _CHUNK)), [len(begins)]]))
+    return [(int(lo), int(hi)) for lo, hi in zip(cuts[:-1], cuts[1:]) if hi > lo]
+
+
 def _lines(arr: np.ndarray) -> Optional[Tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """(spans, starts, ends) of the lines of ``arr``: spans (L + 1,) bound line i with its break as
     [spans[i], spans[i + 1]); starts (L,) is past its leading blanks and ends (L,) at its break (int32 offsets below
     2 GiB). None when a line is indented deeper than `_MAX_INDENT`."""
     index = np.int32 if len(arr) < 2**31 - 1 else np.int64
-    breaks = np.flatnonzero(_IS_BREAK[arr]).astype(index)
+    breaks = np.concatenate([np.zeros(0, index)] + [np.flatnonzero(_IS_BREAK[arr[c:c + _CHUNK]]).astype(index) + c
+                                                    for c in range(0, len(arr), _CHUNK)])
     spans = np.concatenate((np.zeros(1, index), breaks + 1, np.full(1, len(arr), index)))
     starts = spans[:-1].copy()
     ends = np.concatenate((breaks, np.full(1, len(arr), index)))
@@ -122,24 +134,41 @@ def _commands(arr: np.ndarray, starts: np.ndarray, ends: np.ndarray, letter: str
     return (first == ord(letter)) & _IS_BLANK[second]
 
 
-def _content(arr: np.ndarray, spans: np.ndarray, starts: np.ndarray, chosen: np.ndarray):
-    """The ``chosen`` lines (bool (L,)) with their breaks as one buffer, each command letter blanked; and the number
-    of words (blank-separated tokens) after the letter on each chosen line, (K,) int64."""
-    lengths = np.diff(spans)
-    buf = arr[np.repeat(chosen, lengths)]
-    lengths = lengths[chosen]
-    ends_at = np.cumsum(lengths, dtype=np.int64)
-    buf[ends_at - lengths + (starts[chosen] - spans[:-1][chosen])] = ord(" ")
-    blank = _IS_BLANK[buf]
-    words = np.flatnonzero(blank[:-1] & ~blank[1:]) + 1  # a line's first byte is blank: indent or its letter
-    del blank
-    counts = np.searchsorted(words, ends_at) - np.searchsorted(words, ends_at - lengths)
-    return buf, counts
+def _content(arr: np.ndarray, spans: np.ndarray, starts: np.ndarray, chosen: np.ndarray, *, slash_tails: bool = False
+             ) -> Optional[Tuple[bytes, np.ndarray]]:
+    """The ``chosen`` lines (bool (L,)) with their breaks as one text, each command letter blanked (with
+    ``slash_tails`` each word's ``/vt/vn`` tail too); and the number of words (blank-separated tokens) after the letter
+    on each chosen line, (K,) int32 (int64 for texts over 2 GiB). None when a tail is too long to blank. Works a
+    chunk of lines at a time."""
+    index = spans.dtype  # int32 below 2 GiB: these per-line arrays together are about the size of the text
+    lines = np.flatnonzero(chosen).astype(index)
+    lengths = spans[lines + 1] - spans[lines]
+    ends_at = np.cumsum(lengths, dtype=index)
+    begins = ends_at - lengths
+    buf = np.empty(int(ends_at[-1]) if len(lines) else 0, np.uint8)
+    for lo, hi in _chunks(spans[lines], len(arr)):  # gather, a source chunk at a time
+        first, last = lines[lo], lines[hi - 1] + 1
+        keep = np.repeat(chosen[first:last], np.diff(spans[first:last + 1]))
+        buf[begins[lo]:ends_at[hi - 1]] = arr[spans[first]:spans[last]][keep]
+    buf[begins + (starts[lines] - spans[lines])] = ord(" ")
+    counts = np.zeros(len(lines), index)
+    for lo, hi in _chunks(begins, len(buf)):  # words, and slash tails, a chunk of whole lines at a time
+        part = buf[begins[lo]:ends_at[hi - 1]]
+        solid = _IS_SOLID[part]
+        words = np.flatnonzero(np.greater(solid[1:], solid[:-1]))  # a line's first byte is blank: indent or letter
+        del solid
+        words += 1
+        counts[lo:hi] = (np.searchsorted(words, ends_at[lo:hi] - begins[lo])
+                         - np.searchsorted(words, begins[lo:hi] - begins[lo]))
+        del words
+        if slash_tails and not _blank_slash_tails(part):
+            return None
+    return buf.tobytes(), counts
 
 
-def _numbers(buf: np.ndarray, dtype, expected: int) -> Optional[np.ndarray]:
+def _numbers(text: bytes, dtype, expected: int) -> Optional[np.ndarray]:
     try:
-        values = np.fromstring(buf.tobytes(), dtype=dtype, sep=" ")
+        values = np.fromstring(text, dtype=dtype, sep=" ")
     except ValueError:
         return None
     return values if len(values) == expected else None
@@ -157,7 +186,7 @@ def _blank_slash_tails(buf: np.ndarray) -> bool:
     tail = buf == ord("/")
     if not tail.any():
         return True
-    solid = ~_IS_BLANK[buf]
+    solid = _IS_SOLID[buf]
     for _ in range(_MAX_SLASH_TAIL):
         grow = tail[:-1] & solid[1:] & ~tail[1:]
         if not grow.any():
@@ -190,24 +219,26 @@ def _parse_vectorised(arr: np.ndarray) -> Optional[Tuple[np.ndarray, np.ndarray]
     is_f = _commands(arr, starts, ends, "f")
     del ends
 
-    buf, counts = _content(arr, spans, starts, is_v)
+    text, counts = _content(arr, spans, starts, is_v)
     if (counts < 3).any():
         return None
-    values = _numbers(buf, np.float64, int(counts.sum()))
+    values = _numbers(text, np.float64, int(counts.sum()))
+    del text
     if values is None:
         return None
-    del buf
     vertices = _first_three(values, counts)
     del values
 
-    buf, counts = _content(arr, spans, starts, is_f)
+    content = _content(arr, spans, starts, is_f, slash_tails=True)
     del spans, starts
-    if (counts < 3).any() or not _blank_slash_tails(buf):
+    if content is None or (content[1] < 3).any():
         return None
-    corners = _numbers(buf, np.int64, int(counts.sum()))
+    text, counts = content
+    del content
+    corners = _numbers(text, np.int64, int(counts.sum()))
+    del text
     if corners is None:
         return None
-    del buf
     corners -= 1
     relative = np.flatnonzero(corners < 0)  # 0 and negative indices count back from the vertices so far
     if len(relative):
