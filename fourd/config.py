@@ -177,6 +177,10 @@ class DatasetConfig:
     #: how a rerun checks finished cache items against their manifest: "hash" (size and sha256; catches bit
     #: damage) or "size" (fast); the datamodule also checks each item's keys and shapes when it loads it
     verify_cache: str = "hash"
+    #: a sequence whose mesh is not watertight (edges used by one face only: holes, open borders), whose SDF sign
+    #: has no clear inside: "warn" (kept; its boundary-edge count is logged and listed in report.json) or
+    #: "refuse" (skipped, listed with the reason). Not part of the cache key; a rerun applies it to cached sequences
+    non_watertight: str = "warn"
     #: items per batch: stated by each model config (its paper batch size), not by the dataset files
     batch_size: int = 4
     num_workers: int = 0
@@ -199,6 +203,7 @@ class DatasetConfig:
         if not self.max_sequence_gib > 0:
             raise ConfigError(f"{prefix}.max_sequence_gib", self.max_sequence_gib, "must be > 0")
         _check_choice(f"{prefix}.verify_cache", self.verify_cache, ("hash", "size"))
+        _check_choice(f"{prefix}.non_watertight", self.non_watertight, ("warn", "refuse"))
         for s in self.subsets or []:
             if not s or "/" in s or "\\" in s or s in (".", ".."):
                 raise ConfigError(f"{prefix}.subsets", list(self.subsets), f"{s!r} is not a folder name")

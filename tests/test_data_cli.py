@@ -136,7 +136,9 @@ def test_damaged_anime_files_are_skipped_with_reasons(tmp_path):
                                                              if p.name.startswith(("sphere", "box", "ring")))
     bad = bad_reasons(report)
     expect = {"fifo_walk": "not a regular file (a FIFO)", "sock_walk": "not a regular file (a socket)",
-              "dev_walk": "not a regular file (a character device)", "dangling_walk": "cannot stat",
+              "dev_walk": "not a regular file (a character device) (a symbolic link to '/dev/zero')",
+              "dangling_walk": "cannot stat: No such file or directory (a symbolic link to "
+                               f"'{tmp_path / 'gone.anime'}')",
               "lying_walk": "header says 16 frames, 1000000000 vertices", "overflow_walk": "overflow float32",
               "dir_walk": "not a regular file (a directory)"}
     assert set(bad) == set(expect), bad
@@ -255,3 +257,44 @@ def test_duplicate_sequence_names_are_one_clear_error(tmp_path):
     res = cli(tmp_path, "mesh_folder", tmp_path / "meshes")
     assert res.returncode == 1 and "not unique" in res.stderr and str(tmp_path / "meshes" / "a" / "walk") in res.stderr
     assert "Traceback" not in res.stderr
+
+
+def _fifo_lists(tmp_path):
+    lists = tmp_path / "lists"
+    lists.mkdir()
+    os.mkfifo(lists / "train.lst")  # a reader that opened it would wait for a writer forever
+    (lists / "val.lst").write_text("x\n")
+    (lists / "test.lst").symlink_to("/dev/zero")
+    return [f"dataset.split.lists={lists}"]
+
+
+def _damaged_split(tmp_path):
+    (tmp_path / "cache").mkdir()
+    (tmp_path / "cache" / "split.json").write_text('{"settings": {}, "groups": ')
+    return []
+
+
+@pytest.mark.parametrize("case,rc,message", [
+    ("unset_data_dir", 2, "configuration error: dataset.data_dir='???': is not set"),
+    ("unresolved_env", 2, "configuration error: dataset.data_dir='${oc.env:FOURD_TEST_UNSET_VARIABLE}': "),
+    ("cache_under_a_file", 1, "error: [Errno 20] Not a directory: '{tmp}/a_file/cache"),
+    ("damaged_split_file", 1, "error: {tmp}/cache/split.json is not a readable split file"),
+    ("fifo_split_list", 2, "configuration error: dataset.split.lists='{tmp}/lists': {tmp}/lists/train.lst: not a "
+                           "regular file (a FIFO)"),
+])
+def test_input_errors_are_one_line(tmp_path, anime_dir, case, rc, message):
+    os.environ.pop("FOURD_TEST_UNSET_VARIABLE", None)
+    cache = tmp_path / "cache"
+    if case == "unset_data_dir":
+        args = ["dataset=npz", f"dataset.cache_dir={cache}"]
+    else:
+        data = "${oc.env:FOURD_TEST_UNSET_VARIABLE}" if case == "unresolved_env" else anime_dir
+        if case == "cache_under_a_file":
+            (tmp_path / "a_file").write_text("not a folder")
+            cache = tmp_path / "a_file" / "cache"
+        args = ["dataset=deformingthings4d", f"dataset.data_dir={data}", f"dataset.cache_dir={cache}"]
+        args += {"damaged_split_file": _damaged_split, "fifo_split_list": _fifo_lists}.get(case, lambda _: [])(tmp_path)
+    res = preprocess_cli(args + tiny_preprocess_overrides(), tmp_path / "run", timeout=120)
+    assert res.returncode == rc, res.stderr[-2000:]
+    assert res.stderr.strip().splitlines()[-1].startswith(message.replace("{tmp}", str(tmp_path))), res.stderr[-2000:]
+    assert "Traceback" not in res.stderr and "HYDRA_FULL_ERROR" not in res.stderr

@@ -25,6 +25,8 @@ def overrides_for(dataset, tmp, anime_dir, dfaust_dir, synthetic_dir, npz_dir=No
     over += [f"dataset.preprocess.{k}={v}" for k, v in TINY_PREPROCESS.items()]
     if dataset.startswith("synthetic"):
         over += ["dataset.generate.preset=tiny"]
+    if dataset == "synthetic":  # the tiny preset's animals have 8 to 12 frames
+        over += ["dataset.preprocess.num_frames=8"]
     return over
 
 

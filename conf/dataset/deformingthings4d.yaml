@@ -30,6 +30,7 @@ split:
   test: 0.15
   group_by: sequence
 preprocess_workers: 8
+non_watertight: warn
 num_workers: 4
 sdf_points_per_item: 16384
 occupancy_points_per_item: 4096

@@ -27,6 +27,7 @@ split:
   group_by: identity
   lists: null
 preprocess_workers: 8
+non_watertight: warn
 num_workers: 4
 sdf_points_per_item: 16384
 occupancy_points_per_item: 4096

@@ -1,6 +1,8 @@
 # Custom data without conversion: one folder per sequence anywhere under data_dir, holding one mesh per frame
-# (<sequence>/<frame>.obj or .ply; frames in natural order of their names, 2.obj before 10.obj), every frame with
-# the same vertices in the same order and the same face list (fixed topology). Same checks and report as .anime.
+# (<sequence>/<frame>.obj or .ply, in any case), every frame with the same vertices in the same order and the same
+# face list (fixed topology). Frames are ordered by the numbers in their names, read as decimals (2.obj before
+# 10.obj, t0.25 before t0.5); two names with the same numbers (1.obj and 01.obj) are an error. Same checks and
+# report as .anime.
 #   python -m fourd.data.preprocess dataset=mesh_folder dataset.data_dir=/data/my_meshes
 name: mesh_folder
 format: mesh_folder
@@ -22,6 +24,9 @@ preprocess:
 split:
   group_by: sequence
 preprocess_workers: 4
+# a mesh that is not watertight (holes, open borders) has no clear SDF inside: warn (logged with its
+# boundary-edge count, listed in report.json) or refuse (skipped)
+non_watertight: warn
 num_workers: 2
 sdf_points_per_item: 16384
 occupancy_points_per_item: 4096

@@ -22,6 +22,9 @@ preprocess:
 split:
   group_by: sequence
 preprocess_workers: 4
+# a mesh that is not watertight (holes, open borders) has no clear SDF inside: warn (logged with its
+# boundary-edge count, listed in report.json) or refuse (skipped)
+non_watertight: warn
 num_workers: 2
 sdf_points_per_item: 16384
 occupancy_points_per_item: 4096

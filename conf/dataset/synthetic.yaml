@@ -25,5 +25,6 @@ preprocess:
 split:
   group_by: sequence
 preprocess_workers: 2
+non_watertight: warn
 sdf_points_per_item: 2048
 occupancy_points_per_item: 2048

@@ -24,5 +24,6 @@ preprocess:
 split:
   group_by: sequence
 preprocess_workers: 2
+non_watertight: warn
 sdf_points_per_item: 4096
 occupancy_points_per_item: 2048

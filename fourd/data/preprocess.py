@@ -26,7 +26,8 @@ key                    shape / dtype       meaning
 
 The cache lives in ``<cache_dir>/<hash of the settings>/``: ``items/*.npz`` (each written to a temporary file and
 renamed), one ``items/<sequence>.json`` manifest per finished sequence (its items with their size and sha256),
-``settings.json``, ``report.json`` (bad inputs with reasons, damaged items rebuilt) and ``index.json``. A rerun
+``settings.json``, ``report.json`` (bad inputs with reasons, damaged items rebuilt, warnings such as meshes that
+are not watertight) and ``index.json``. A rerun
 checks each finished item against its manifest (``dataset.verify_cache``), rebuilds damaged ones and skips the rest;
 a killed run loses at most the sequences in flight. One run at a time holds ``<cache>/.lock``; a second run on the same
 cache waits for it instead of deleting its temporary files. The train/val/test split is ``<cache_dir>/split.json``,
@@ -54,6 +55,7 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 from omegaconf import OmegaConf
+from omegaconf.errors import OmegaConfBaseException
 
 from fourd.config import DATASET_LAYOUTS, ConfigError, DatasetConfig, PreprocessConfig
 from fourd.data.formats import (
@@ -61,15 +63,16 @@ from fourd.data.formats import (
     FormatError,
     MeshSequence,
     atomic_path,
-    file_kind,
+    link_note,
     list_dfaust,
+    not_regular,
     read_anime,
     read_dfaust,
     read_mesh_folder,
     read_npz_sequence,
 )
 from fourd.data.split import DatasetError, assign_group, load_or_make_split, make_split  # noqa: F401  (re-exported)
-from fourd.ops.mesh_sdf import interpolate_surface, mesh_signed_distance, sample_surface, winding_number
+from fourd.ops.mesh_sdf import boundary_edges, interpolate_surface, mesh_signed_distance, sample_surface, winding_number
 
 log = logging.getLogger(__name__)
 
@@ -118,14 +121,45 @@ class SequenceRef:
 
 
 def as_dataset_config(cfg) -> DatasetConfig:
-    """A checked `DatasetConfig` from a dataclass, a DictConfig or a plain dict; unknown keys are an error naming
-    them, out-of-range values a `fourd.config.ConfigError` naming the key."""
+    """A checked `DatasetConfig` from a dataclass, a DictConfig or a plain dict. Unknown keys, values of the wrong
+    type, missing values (``???``) and interpolations that do not resolve are a `fourd.config.ConfigError` naming
+    the key and its value as written, like out-of-range values."""
     if not isinstance(cfg, DatasetConfig):
-        if OmegaConf.is_config(cfg):  # resolve interpolations such as ${dataset.data_dir} while the root is attached
-            cfg = OmegaConf.to_container(cfg, resolve=True)
-        cfg = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(DatasetConfig), cfg))
+        given = cfg
+        try:
+            if OmegaConf.is_config(cfg):
+                missing = _missing_keys(OmegaConf.to_container(cfg, resolve=False))
+                if missing:
+                    key = f"dataset.{missing[0]}"
+                    raise ConfigError(key, "???", f"is not set; give it ({key}=<value>)")
+                # resolve interpolations such as ${dataset.data_dir} while the root is attached
+                cfg = OmegaConf.to_container(cfg, resolve=True)
+            cfg = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(DatasetConfig), cfg))
+        except OmegaConfBaseException as exc:
+            raise _config_error(exc, given) from exc
     cfg.check()
     return cfg
+
+
+def _missing_keys(node, prefix: str = "") -> List[str]:
+    """Dotted keys of the ``???`` values in a plain (unresolved) config container, in order."""
+    if isinstance(node, dict):
+        return [k for key, value in node.items() for k in _missing_keys(value, f"{prefix}{key}.")]
+    return [prefix[:-1]] if node == "???" else []
+
+
+def _config_error(exc: OmegaConfBaseException, given) -> ConfigError:
+    """``exc`` (from reading dataset config ``given``) as a `ConfigError`: its key under ``dataset.``, the value as
+    written (interpolations unresolved) and the first line of OmegaConf's message."""
+    key = str(getattr(exc, "full_key", None) or "")
+    parts = [p for p in key.split(".") if p]
+    if parts and parts[0] == "dataset" and not (OmegaConf.is_config(given) and "dataset" in given):
+        parts = parts[1:]
+    value = OmegaConf.to_container(given, resolve=False) if OmegaConf.is_config(given) else given
+    for part in parts:
+        value = value.get(part, "<missing>") if isinstance(value, dict) else "<missing>"
+    problem = str(exc).split("\n", 1)[0]
+    return ConfigError(".".join(["dataset", *parts]), value, problem)
 
 
 def max_bytes(ds: DatasetConfig) -> int:
@@ -133,7 +167,8 @@ def max_bytes(ds: DatasetConfig) -> int:
 
 
 # ------------------------------------------------------------------------------------------------------ discovery
-_PATTERNS = {"anime": ("*.anime",), "dfaust": ("*.hdf5",), "npz": ("*.npz",), "mesh_folder": tuple(f"*{s}" for s in MESH_SUFFIXES)}
+#: file suffixes of each format, matched in any case (``seq.Npz``)
+_SUFFIXES = {"anime": (".anime",), "dfaust": (".hdf5",), "npz": (".npz",), "mesh_folder": MESH_SUFFIXES}
 
 
 def _search_roots(ds: DatasetConfig) -> List[Path]:
@@ -142,14 +177,12 @@ def _search_roots(ds: DatasetConfig) -> List[Path]:
 
 
 def _candidates(ds: DatasetConfig) -> List[Path]:
-    """Files under the searched folders matching the format's patterns, outside the cache, sorted."""
+    """Files under the searched folders with the format's suffixes (in any case), outside the cache, sorted."""
     cache = Path(os.path.realpath(ds.cache_dir))
     found = set()
     for root in _search_roots(ds):
         if root.is_dir():
-            for pattern in _PATTERNS[ds.format]:
-                found.update(root.rglob(pattern))
-                found.update(root.rglob(pattern.upper()))
+            found.update(p for p in root.rglob("*") if p.suffix.lower() in _SUFFIXES[ds.format])
     return sorted(p for p in found if cache != Path(os.path.realpath(p)) and cache not in Path(os.path.realpath(p)).parents)
 
 
@@ -174,11 +207,12 @@ def discover_sequences(ds: DatasetConfig) -> Tuple[List[SequenceRef], List[dict]
         try:
             mode = path.stat().st_mode
         except OSError as exc:
-            bad.append({"sequence": path.stem, "path": str(path), "error": f"cannot stat: {exc.strerror or exc}"})
+            bad.append({"sequence": path.stem, "path": str(path),
+                        "error": f"cannot stat: {exc.strerror or exc}{link_note(path)}"})
             continue
         if not stat.S_ISREG(mode):
             if not (ds.format == "mesh_folder" and stat.S_ISDIR(mode)):
-                bad.append({"sequence": path.stem, "path": str(path), "error": f"not a regular file ({file_kind(mode)})"})
+                bad.append({"sequence": path.stem, "path": str(path), "error": not_regular(path, mode)})
             continue
         if ds.format == "mesh_folder":
             folders.setdefault(path.parent, None)
@@ -417,17 +451,49 @@ def sequence_done(items_dir: Path, name: str, verify: str = "hash") -> Tuple[Opt
     return items, []
 
 
-def process_sequence(ref: SequenceRef, items_dir: Path, ds: DatasetConfig) -> dict:
-    """Preprocess one sequence into its items; returns ``{"sequence", "items"}`` or ``{"sequence", "error"}``."""
+def frames_needed(cfg: PreprocessConfig) -> int:
+    """Fewest source frames that give an item: ``num_frames`` (even sampling), one window (window sampling)."""
+    if cfg.frame_sampling == "even":
+        return cfg.num_frames
+    return (cfg.num_frames - 1) * cfg.frame_step + 1 + cfg.window_offset
+
+
+def sequence_problem(ds: DatasetConfig, num_frames: int, open_edges: int) -> Optional[str]:
+    """Why a sequence of ``num_frames`` frames whose mesh has ``open_edges`` boundary edges is refused under ``ds``,
+    or None: fewer frames than `frames_needed` (even sampling would repeat frames; no window fits), or not watertight
+    with ``non_watertight=refuse``."""
     cfg = ds.preprocess
+    need = frames_needed(cfg)
+    if num_frames < need and cfg.frame_sampling == "even":
+        return (f"has {num_frames} frames, fewer than dataset.preprocess.num_frames={need}; sampling that many would "
+                "repeat frames (lower num_frames, or leave this sequence out)")
+    if num_frames < need:
+        return (f"has {num_frames} frames, fewer than a window of {need} "
+                f"(dataset.preprocess.num_frames={cfg.num_frames})")
+    if open_edges and ds.non_watertight == "refuse":
+        return f"is not watertight: {open_edges} boundary edges (dataset.non_watertight=refuse)"
+    return None
+
+
+def open_surface_warning(open_edges: int) -> str:
+    return (f"not watertight: {open_edges} boundary edges, so its SDF has no reliable inside (points are signed by "
+            "winding number); dataset.non_watertight=refuse leaves such sequences out")
+
+
+def process_sequence(ref: SequenceRef, items_dir: Path, ds: DatasetConfig) -> dict:
+    """Preprocess one sequence into its items; returns ``{"sequence", "identity", "items", "boundary_edges"}`` or
+    ``{"sequence", "path", "error", "frames"}`` (frames: the sequence's, when it was read)."""
+    cfg = ds.preprocess
+    frames_read = None
     try:
         seq = ref.load(root=ds.data_dir, max_bytes=max_bytes(ds))
-        selections = frame_selections(seq.num_frames, cfg)
-        if not selections:
-            span = (cfg.num_frames - 1) * cfg.frame_step + 1 + cfg.window_offset
-            raise FormatError(ref.path, f"sequence {ref.name!r} has {seq.num_frames} frames, fewer than a window of {span}")
+        frames_read = seq.num_frames
+        open_edges = boundary_edges(seq.faces)
+        problem = sequence_problem(ds, seq.num_frames, open_edges)
+        if problem:
+            raise FormatError(ref.path, f"sequence {ref.name!r} {problem}")
         names, files = [], {}
-        for suffix, frames in selections:
+        for suffix, frames in frame_selections(seq.num_frames, cfg):
             item = ref.name + suffix
             path = items_dir / f"{item}.npz"
             files[item] = _reuse(path, cfg) or save_item(path, build_item(seq, frames, item, cfg))
@@ -435,12 +501,27 @@ def process_sequence(ref: SequenceRef, items_dir: Path, ds: DatasetConfig) -> di
         with atomic_path(_manifest(items_dir, ref.name)) as tmp:
             tmp.write_text(json.dumps({"items": names, "files": files, "path": ref.path, "key": ref.key,
                                        "frames": seq.num_frames}))
-        return {"sequence": ref.name, "identity": ref.identity, "items": names}
+        return {"sequence": ref.name, "identity": ref.identity, "items": names, "boundary_edges": open_edges}
     except (FormatError, ValueError) as exc:
         reason = str(exc)
         if isinstance(exc, FormatError) and exc.path == str(ref.path):
             reason = exc.problem  # the report's "path" already names the file; a frame file of a folder stays named
-        return {"sequence": ref.name, "path": ref.path, "error": reason}
+        return {"sequence": ref.name, "path": ref.path, "error": reason, "frames": frames_read}
+
+
+def check_cached(items_dir: Path, ref: SequenceRef, items: List[str], ds: DatasetConfig) -> dict:
+    """A finished sequence's result, after `sequence_problem` under this run's settings (the frame count from its
+    manifest, the boundary edges from its first item's faces): ``process_sequence``'s dict either way, or None when
+    the cached files cannot tell (the sequence is then processed again)."""
+    try:
+        frames = int(json.loads(_manifest(items_dir, ref.name).read_text())["frames"])
+        open_edges = boundary_edges(load_item(items_dir / f"{items[0]}.npz", ["faces"])["faces"])
+    except (OSError, ValueError, KeyError, TypeError, IndexError):  # FormatError is a ValueError
+        return None
+    problem = sequence_problem(ds, frames, open_edges)
+    if problem:
+        return {"sequence": ref.name, "path": ref.path, "error": f"sequence {ref.name!r} {problem}", "frames": frames}
+    return {"sequence": ref.name, "identity": ref.identity, "items": items, "boundary_edges": open_edges}
 
 
 def _reuse(path: Path, cfg: PreprocessConfig) -> Optional[dict]:
@@ -511,7 +592,7 @@ def _preprocess_locked(ds: DatasetConfig, root: Path, items_dir: Path, progress:
     if not refs:
         if bad:
             _write_report(root, {"sequences": 0, "items": 0, "processed": 0, "already_done": 0, "bad": len(bad),
-                                 "rebuilt": 0, "seconds": 0.0}, bad, [])
+                                 "rebuilt": 0, "warnings": 0, "seconds": 0.0}, bad, [], [])
             raise NoUsableDataError(f"no usable sequence under dataset.data_dir {ds.data_dir!r}: all {len(bad)} "
                                     f"candidates were skipped (first: {bad[0]['path']}: {bad[0]['error']}); see "
                                     f"{root / 'report.json'}")
@@ -521,13 +602,14 @@ def _preprocess_locked(ds: DatasetConfig, root: Path, items_dir: Path, progress:
     for ref in refs:
         done, damaged = sequence_done(items_dir, ref.name, ds.verify_cache)
         rebuilt.extend(damaged)
-        if done is None:
+        cached = check_cached(items_dir, ref, done, ds) if done is not None else None
+        if cached is None:
             todo.append(ref)
         else:
-            results.append({"sequence": ref.name, "identity": ref.identity, "items": done})
+            results.append(cached)
     for name in rebuilt:
         log.warning("cache item %s is damaged (size or hash differs from its manifest); rebuilding it", items_dir / name)
-    skipped = len(results)
+    skipped = sum("error" not in r for r in results)
 
     start = time.perf_counter()
     if todo:
@@ -548,23 +630,36 @@ def _preprocess_locked(ds: DatasetConfig, root: Path, items_dir: Path, progress:
         bar.close()
     seconds = time.perf_counter() - start
 
-    bad += [{k: r[k] for k in ("sequence", "path", "error")} for r in results if "error" in r]
+    failed = [r for r in results if "error" in r]
+    bad += [{k: r[k] for k in ("sequence", "path", "error")} for r in failed]
     good = sorted((r for r in results if "error" not in r), key=lambda r: r["sequence"])
+    paths = {ref.name: ref.path for ref in refs}
+    fresh = {ref.name for ref in todo}
+    warnings = [{"sequence": r["sequence"], "path": paths[r["sequence"]],
+                 "warning": open_surface_warning(r["boundary_edges"])} for r in good if r["boundary_edges"]]
     summary = {
         "sequences": len(good),
         "items": sum(len(r["items"]) for r in good),
-        "processed": len(todo) - sum("error" in r for r in results),
+        "processed": sum(r["sequence"] in fresh for r in good),
         "already_done": skipped,
         "bad": len(bad),
         "rebuilt": len(rebuilt),
+        "warnings": len(warnings),
         "seconds": round(seconds, 2),
     }
-    _write_report(root, summary, bad, rebuilt)
+    _write_report(root, summary, bad, rebuilt, warnings)
     log.info("preprocess %s: %s (cache %s)", ds.name, summary, root)
     for b in bad:
         log.warning("skipped %s (%s): %s", b["sequence"], b["path"], b["error"])
+    _log_warnings(warnings, root)
     if not good:
         (root / "index.json").unlink(missing_ok=True)
+        frames = [r["frames"] for r in failed]
+        need = frames_needed(ds.preprocess)
+        if failed and len(failed) == len(bad) and all(f is not None and f < need for f in frames):
+            raise ConfigError("dataset.preprocess.num_frames", ds.preprocess.num_frames,
+                              f"needs {need} frames per sequence, more than any sequence has (the longest of "
+                              f"{len(failed)} has {max(frames)}); see {root / 'report.json'}")
         raise NoUsableDataError(f"no usable sequence under dataset.data_dir {ds.data_dir!r}: all {len(bad)} were "
                                 f"skipped (first: {bad[0]['path']}: {bad[0]['error']}); see {root / 'report.json'}")
     index = {
@@ -575,9 +670,21 @@ def _preprocess_locked(ds: DatasetConfig, root: Path, items_dir: Path, progress:
     return root
 
 
-def _write_report(root: Path, summary: dict, bad: List[dict], rebuilt: List[str]) -> None:
+def _write_report(root: Path, summary: dict, bad: List[dict], rebuilt: List[str], warnings: List[dict]) -> None:
     with atomic_path(root / "report.json") as tmp:
-        tmp.write_text(json.dumps({"summary": summary, "bad": bad, "rebuilt": rebuilt}, indent=1))
+        tmp.write_text(json.dumps({"summary": summary, "bad": bad, "rebuilt": rebuilt, "warnings": warnings}, indent=1))
+
+
+#: sequence warnings said one by one on the console; the rest are counted (report.json lists them all)
+_WARNINGS_SHOWN = 10
+
+
+def _log_warnings(warnings: List[dict], root: Path) -> None:
+    for w in warnings[:_WARNINGS_SHOWN]:
+        log.warning("%s (%s): %s", w["sequence"], w["path"], w["warning"])
+    if len(warnings) > _WARNINGS_SHOWN:
+        log.warning("... and %d more sequences not watertight; all are listed in %s", len(warnings) - _WARNINGS_SHOWN,
+                    root / "report.json")
 
 
 def ensure_raw_data(ds: DatasetConfig) -> None:
@@ -625,16 +732,18 @@ def _run_dir() -> Path:
 
 
 def _run_or_exit(cfg) -> dict:
-    """`run`, with a bad setting (exit 2) or unusable data (exit 1) reported as one line instead of a traceback."""
+    """`run`, with a bad setting (exit 2), or unusable data or a folder that cannot be read or written (exit 1),
+    reported as one line instead of a traceback."""
     try:
         return run(cfg)
     except ConfigError as exc:
         log.error("configuration error: %s", exc)
         print(f"configuration error: {exc}", file=sys.stderr)
         raise SystemExit(2)
-    except (FileNotFoundError, DatasetError) as exc:
-        log.error("%s", exc)
-        print(f"error: {exc}", file=sys.stderr)
+    except (OSError, DatasetError, FormatError) as exc:
+        message = " ".join(str(exc).split())  # one line, whatever the message holds
+        log.error("%s", message)
+        print(f"error: {message}", file=sys.stderr)
         raise SystemExit(1)
 
 

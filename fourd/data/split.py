@@ -11,13 +11,14 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import os
 from pathlib import Path
 from typing import Dict, List, Sequence
 
 import numpy as np
 
 from fourd.config import ConfigError, DatasetConfig, SplitConfig
-from fourd.data.formats import atomic_path
+from fourd.data.formats import FormatError, atomic_path, open_regular
 
 log = logging.getLogger(__name__)
 
@@ -63,9 +64,16 @@ def read_split_lists(cfg: SplitConfig) -> Dict[str, List[str]]:
     out = {}
     for part in ("train", "val", "test"):
         path = folder / cfg.list_files[part]
-        if not path.is_file():
+        if not os.path.lexists(path):
             raise ConfigError("dataset.split.lists", cfg.lists, f"has no {cfg.list_files[part]} ({path} is missing)")
-        lines = (line.split("#", 1)[0].strip() for line in path.read_text().splitlines())
+        try:
+            with open_regular(path) as fh:  # a FIFO or a device is refused without blocking
+                text = fh.read().decode("utf-8")
+        except FormatError as exc:
+            raise ConfigError("dataset.split.lists", cfg.lists, str(exc)) from exc
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ConfigError("dataset.split.lists", cfg.lists, f"{path} cannot be read as UTF-8 text ({exc})") from exc
+        lines = (line.split("#", 1)[0].strip() for line in text.splitlines())
         out[part] = [line for line in lines if line]
     return out
 
@@ -94,6 +102,20 @@ def split_from_lists(cfg: SplitConfig, index: dict) -> Dict[str, List[str]]:
     return out
 
 
+def _read_split_file(path: Path) -> dict:
+    """``{"settings", "groups": {split: [groups]}}`` of a stored split; a damaged one is a `DatasetError` naming it."""
+    try:
+        with open_regular(path) as fh:
+            stored = json.loads(fh.read().decode("utf-8"))
+        groups = stored["groups"]
+        if not (isinstance(groups, dict) and set(groups) == {"train", "val", "test"}
+                and all(isinstance(g, list) and all(isinstance(n, str) for n in g) for g in groups.values())):
+            raise ValueError("'groups' must map train, val and test to lists of names")
+    except (FormatError, OSError, ValueError, KeyError, TypeError) as exc:  # JSON and UTF-8 errors are ValueErrors
+        raise DatasetError(f"{path} is not a readable split file ({exc}); delete it to make a new split") from exc
+    return stored
+
+
 def load_or_make_split(ds: DatasetConfig, index: dict) -> Dict[str, List[str]]:
     """Split of the sequences in ``index`` (by sequence or identity), read from ``<cache_dir>/split.json`` when
     it exists, else made and written there; groups the file does not know yet are added with `assign_group` and
@@ -109,7 +131,7 @@ def load_or_make_split(ds: DatasetConfig, index: dict) -> Dict[str, List[str]]:
     if not groups:
         raise DatasetError(f"no sequences to split for dataset {ds.name!r}; {path} left as it is")
     if path.exists():
-        stored = json.loads(path.read_text())
+        stored = _read_split_file(path)
         if stored.get("settings") != settings:
             raise DatasetError(
                 f"{path} was made with split settings {stored.get('settings')}, not {settings}; "
