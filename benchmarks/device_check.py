@@ -129,8 +129,10 @@ def training(table: Table, out: Path, cuda: bool, tiny: bool, steps: int, timeou
     if not cuda and not tiny:
         return table.skip("training, 3 stages", "no CUDA device: paper-size bf16-mixed training steps not run")
     data = out / "data"
-    common = ["dataset=synthetic", "dataset.generate.preset=tiny", "+dataset.generate.overrides.min_frames=16",
-              "+dataset.generate.overrides.max_frames=20", f"dataset.data_dir={data / 'raw'}",  # items of 16 frames
+    # the tiny preset's animals have 8 to 12 frames: tiny runs sample 8, paper-size runs get animals of 16 or more
+    frames = (["dataset.preprocess.num_frames=8"] if tiny else
+              ["+dataset.generate.overrides.min_frames=16", "+dataset.generate.overrides.max_frames=20"])
+    common = ["dataset=synthetic", "dataset.generate.preset=tiny", *frames, f"dataset.data_dir={data / 'raw'}",
               f"dataset.cache_dir={data / 'cache'}", "dataset.num_workers=0", f"trainer.max_steps={steps}",
               "trainer.max_epochs=100000", "trainer.val_every_n_epochs=100000", "trainer.last_every_n_epochs=100000",
               "trainer.progress_bar=false", f"hardware={'gpu' if cuda else 'cpu'}"]
