@@ -53,7 +53,7 @@ def test_identity_split_keeps_identities_apart(bench, tmp_path):
     for i, kind in enumerate(["sphere", "box", "ring", "sphere"]):  # 4 identities, 2 motions each
         for m in range(2):
             name = f"{kind}{i}_move{m}"
-            write_anime(tmp_path / "raw" / "animals" / name / f"{name}.anime", moving_shape(kind, 6, 2 * i + m))
+            write_anime(tmp_path / "raw" / "animals" / name / f"{name}.anime", moving_shape(kind, 16, 2 * i + m))
     split = {"train": 0.5, "val": 0.25, "test": 0.25, "seed": 0, "group_by": "sequence"}
     data = dataset_config("t", "anime", tmp_path / "raw", tmp_path / "cache")
     cfg = OmegaConf.create({"dataset": dict(data, split=split)})
