@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from fourd.config import ConfigError
-from fourd.data.formats import MeshSequence
+from fourd.data.formats import FormatError, MeshSequence
 from fourd.data.preprocess import as_dataset_config, load_item, preprocess_dataset
 from fourd.data.split import DatasetError, load_or_make_split
 
@@ -50,16 +50,18 @@ def _run_dir() -> Path:
 
 
 def _run_or_exit(cfg) -> dict:
-    """`run`, with a bad setting (exit 2) or unusable data (exit 1) reported as one line instead of a traceback."""
+    """`run`, with a bad setting (exit 2), or unusable data or a folder that cannot be read or written (exit 1),
+    reported as one line instead of a traceback."""
     try:
         return run(cfg)
     except ConfigError as exc:
         log.error("configuration error: %s", exc)
         print(f"configuration error: {exc}", file=sys.stderr)
         raise SystemExit(2)
-    except (FileNotFoundError, DatasetError) as exc:
-        log.error("%s", exc)
-        print(f"error: {exc}", file=sys.stderr)
+    except (OSError, DatasetError, FormatError) as exc:
+        message = " ".join(str(exc).split())  # one line, whatever the message holds
+        log.error("%s", message)
+        print(f"error: {message}", file=sys.stderr)
         raise SystemExit(1)
 
 
