@@ -101,6 +101,7 @@ def run(cfg) -> dict:
     from fourd.data.datamodule import FourDDataModule
     from fourd.io.export import export_sequence
     from fourd.io.preview import save_comparison, save_gif
+    from fourd.pipeline.commands.gallery import write_run_gallery
     from fourd.pipeline.generate import generate
     from fourd.pipeline.retarget import retarget
     from fourd.systems.diffusion import LatentDiffusionModule
@@ -156,8 +157,9 @@ def run(cfg) -> dict:
     summary["retarget_preview"] = str(save_comparison(root / "retarget" / "retarget.png", rows, num_frames=6, size=140))
     summary["seconds"] = round(time.perf_counter() - t_start, 1)
     (root / "summary.json").write_text(json.dumps(summary, indent=1, default=str))
+    summary["gallery"] = str(write_run_gallery(root))  # index.html: every sequence playable beside its comparisons
     print(json.dumps({k: summary[k] for k in ("run_dir", "samples", "samples_preview", "conditional",
-                                              "retarget_preview", "seconds") if k in summary}, indent=1))
+                                              "retarget_preview", "gallery", "seconds") if k in summary}, indent=1))
     return summary
 
 
