@@ -326,11 +326,13 @@ def test_gallery_command_and_a_rebuild_leave_one_gallery(runs, tmp_path):
 
 
 # ------------------------------------------------------------------------------------------ in a real browser
+needs_chromium = pytest.mark.skipif(
+    find_chromium() is None, reason=f"no Chromium at {CHROMIUM}: the page is tested in a real browser only where one "
+                                    "is installed (Debian: apt-get install -y chromium)")
+
+
 @pytest.fixture(scope="module")
 def browser():
-    if find_chromium() is None:
-        pytest.skip(f"no Chromium at {CHROMIUM}: the page is tested in a real browser only where one is installed "
-                    "(Debian: apt-get install -y chromium)")
     from fourd.gallery.browser import Chromium
 
     with Chromium() as b:
@@ -374,6 +376,7 @@ def _check_screen(page, checked: list, must_move=(), label: str = "") -> None:
     checked += [f"{label}:{v['id']}" for v in on_screen]
 
 
+@needs_chromium
 def test_pages_in_headless_chromium(browser, runs, tmp_path):
     checked = []
     # retarget: the source motion is a dataset item that slides and turns; generation: the training sequences'
@@ -397,6 +400,7 @@ def test_pages_in_headless_chromium(browser, runs, tmp_path):
     assert len(set(checked)) >= 8
 
 
+@needs_chromium
 def test_far_cards_load_only_when_near_and_are_freed_beyond_the_cap(browser, runs, tmp_path):
     run = tmp_path / "generation"
     shutil.copytree(runs["generation"], run, ignore=shutil.ignore_patterns("gallery", "index.html"))
