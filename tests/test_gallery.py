@@ -391,8 +391,8 @@ def test_pages_in_headless_chromium(browser, runs, tmp_path):
         if kind == "retarget":
             Path("/tmp/gallery_shots").mkdir(exist_ok=True)
             page.screenshot("/tmp/gallery_shots/test_retarget.png")
-        # lazy loading: scrolled to the end, the last card's models load and play too
-        page.evaluate("window.scrollTo(0, document.body.scrollHeight)", await_promise=False)
+        # lazy loading: scrolled to the last card, its models load and play too
+        page.evaluate("[...document.querySelectorAll('.fd-card')].pop().scrollIntoView()", await_promise=False)
         _check_screen(page, checked, must_move, kind)
         page.close()
     print(f"headless Chromium ({browser.version}): {len(checked)} models checked on screen, "
@@ -405,16 +405,18 @@ def test_far_cards_load_only_when_near_and_are_freed_beyond_the_cap(browser, run
     run = tmp_path / "generation"
     shutil.copytree(runs["generation"], run, ignore=shutil.ignore_patterns("gallery", "index.html"))
     index = write_gallery(run, options=GalleryOptions(preload_margin=0, live_models=2))
-    page = browser.open(index.as_uri(), width=1200, height=420)
-    state = page.evaluate("fourdGallery.settled(60000)", timeout=90)
-    assert state["loaded"] == 0 and state["states"] == {"idle": state["views"]}  # nothing near the first screen
-    page.evaluate("document.getElementById('card-0').scrollIntoView()", await_promise=False)
-    state = page.evaluate("fourdGallery.settled(60000)", timeout=90)
-    assert state["loadedOnScreen"] == state["onScreen"] == 2 and state["loaded"] == 2, state
-    page.evaluate("document.getElementById('card-2').scrollIntoView()", await_promise=False)
-    state = page.evaluate("fourdGallery.settled(60000)", timeout=90)
-    assert state["loadedOnScreen"] == 2 and state["loaded"] <= 2, state  # card 0's models freed for card 2's
-    page.evaluate("document.getElementById('card-0').scrollIntoView()", await_promise=False)
-    state = page.evaluate("fourdGallery.settled(60000)", timeout=90)
-    assert state["loadedOnScreen"] == 2 and state["errors"] == [] and page.errors == [], state
-    page.close()
+    states = "[...document.querySelectorAll('#card-{} .fd-view[data-model]')].map(v => v.dataset.state)"
+    with browser.open(index.as_uri(), width=1200, height=420) as page:  # about one card high
+        state = page.evaluate("fourdGallery.settled(60000)", timeout=90)
+        assert state["loadedOnScreen"] == state["onScreen"] > 0 and state["errors"] == [], state
+        assert page.evaluate(states.format(2), await_promise=False) == ["idle", "idle"]  # far: not loaded
+        page.evaluate("document.getElementById('card-2').scrollIntoView()", await_promise=False)
+        state = page.evaluate("fourdGallery.settled(60000)", timeout=90)
+        assert state["loadedOnScreen"] == state["onScreen"] > 0, state
+        assert page.evaluate(states.format(2), await_promise=False) == ["loaded", "loaded"]
+        assert page.evaluate(states.format(0), await_promise=False) == ["idle", "idle"]  # freed for card 2's
+        assert state["loaded"] <= max(2, state["onScreen"]), state
+        page.evaluate("document.getElementById('card-0').scrollIntoView()", await_promise=False)
+        state = page.evaluate("fourdGallery.settled(60000)", timeout=90)
+        assert page.evaluate(states.format(0), await_promise=False) == ["loaded", "loaded"]  # loaded again
+        assert state["errors"] == [] and page.errors == [], (state, page.errors)

@@ -178,11 +178,7 @@ class _Writer:
 
     def run_html(self) -> str:
         p = self.page
-        out = ['<section id="run"><h2>The run</h2>',
-               f'<p>{_e(p.kind)} run folder <code>{_e(p.run_dir.resolve())}</code></p>']
-        tb = ("<pre>tensorboard --logdir " + _e(_shell_quote(str(p.tensorboard.resolve()))) + "</pre>"
-              if p.tensorboard is not None else '<p class="fd-dim">No TensorBoard event files in this run folder.</p>')
-        out.append("<h3>TensorBoard</h3>" + tb)
+        out = ['<section id="run"><h2>The run</h2>']
         for title, header, rows in p.tables:
             body = "".join("<tr>" + "".join(f'<td class="{"fd-num" if isinstance(c, (int, float)) else ""}">'
                                             f"{_e(_fmt(c))}</td>" for c in row) + "</tr>" for row in rows)
@@ -197,6 +193,12 @@ class _Writer:
             out.append(f"<details><summary>{_e(name)}</summary><pre>{_e(text)}</pre></details>")
         out.append("</section>")
         return "".join(out)
+
+    def tensorboard_html(self) -> str:
+        p = self.page
+        if p.tensorboard is None:
+            return '<span class="fd-dim">No TensorBoard event files in this run folder.</span>'
+        return "TensorBoard: <code>tensorboard --logdir " + _e(_shell_quote(str(p.tensorboard.resolve()))) + "</code>"
 
     def html(self) -> str:
         p = self.page
@@ -224,8 +226,9 @@ class _Writer:
             '<div class="fd-bar"><button id="fd-play" type="button">Pause</button><span class="fd-dim">Drag a view to '
             "turn its card's views; click it, then scroll to zoom; double-click to reset; space pauses.</span></div>",
             '<div id="fd-banner" hidden></div>',
-            f'<nav><a href="#run">The run</a>{"".join(nav)}</nav></header>',
-            f"<main>{self.run_html()}{''.join(sections)}</main>",
+            f'<p>{_e(p.kind)} run folder <code>{_e(p.run_dir.resolve())}</code>. {self.tensorboard_html()}</p>',
+            f'<nav>{"".join(nav)}<a href="#run">The run: summary, config</a></nav></header>',
+            f"<main>{''.join(sections)}{self.run_html()}</main>",
             f'<script type="application/json" id="fd-config">{_json_for_script(config)}</script>',
             f'<script src="{FOLDER}/three.min.js"></script>', f'<script src="{FOLDER}/gallery.js"></script>',
             "</body></html>", ""])

@@ -120,6 +120,17 @@ def _files(run_dir: Path, recorded: Dict[str, object]) -> Dict[str, Path]:
     return out
 
 
+def _inside(run_dir: Path, recorded) -> str:
+    """A recorded path shown relative to the run folder when it lies inside it."""
+    if not recorded:
+        return ""
+    try:
+        return str(Path(recorded).resolve().relative_to(run_dir.resolve()))
+    except ValueError:
+        path = locate(run_dir, recorded)
+        return str(path.relative_to(run_dir)) if path is not None else str(recorded)
+
+
 def _rows(*rows) -> Callable[[], list]:
     """Strip rows, each (label, thunk returning a MeshSequence / points or None); rows whose thunk gives None are
     left out, and no strip is made when none is left."""
@@ -328,10 +339,11 @@ def _completion(page: RunPage, items: DatasetItems) -> None:
 def _quickstart(page: RunPage, items: DatasetItems) -> None:
     run_dir = page.run_dir
     stages = (page.summary or {}).get("stages") or {}
-    page.tables.append(("Stages", ["stage", "run folder", "checkpoint used", "seconds"],
-                        [[name, s.get("run_dir"), s.get("use"), s.get("seconds")] for name, s in stages.items()]))
-    page.tables.append(("Times", ["", "seconds"], [["whole quickstart", (page.summary or {}).get("seconds")]] +
-                        [[f"stage {name}", s.get("seconds")] for name, s in stages.items()]))
+    page.tables.append(("Stages and times", ["stage", "run folder", "checkpoint used", "seconds"],
+                        [[name, _inside(run_dir, s.get("run_dir")), _inside(run_dir, s.get("use")), s.get("seconds")]
+                         for name, s in stages.items()] +
+                        [["whole quickstart (data, training, samples, retargeting)", "", "",
+                          (page.summary or {}).get("seconds")]]))
     page.configs = [(f"{name}/config.yaml", (run_dir / name / "config.yaml").read_text())
                     for name in stages if (run_dir / name / "config.yaml").is_file()] + page.configs
 
