@@ -388,9 +388,6 @@ def test_pages_in_headless_chromium(browser, runs, tmp_path):
         page = browser.open(index.as_uri(), width=1200, height=900)
         page.evaluate("document.getElementById('sec-0').scrollIntoView()", await_promise=False)
         _check_screen(page, checked, must_move, kind)
-        if kind == "retarget":
-            Path("/tmp/gallery_shots").mkdir(exist_ok=True)
-            page.screenshot("/tmp/gallery_shots/test_retarget.png")
         # lazy loading: scrolled to the last card, its models load and play too
         page.evaluate("[...document.querySelectorAll('.fd-card')].pop().scrollIntoView()", await_promise=False)
         _check_screen(page, checked, must_move, kind)
