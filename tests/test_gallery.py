@@ -367,8 +367,9 @@ def _check_screen(page, checked: list, must_move=(), label: str = "") -> None:
     assert whole, "no model wholly on screen"
     for v in whole:
         a, b = _crop(first, v["rect"]), _crop(second, v["rect"])
-        drawn = (np.abs(a - background).max(axis=-1) > 24).mean()
-        assert drawn > 0.002, f"view {v['id']} ({v['role']}) looks blank: {drawn:.4f} of its pixels drawn"
+        drawn = int((np.abs(a - background).max(axis=-1) > 24).sum())
+        # a blank view draws nothing; the sparsest here, 64 points, draws a few hundred pixels
+        assert drawn >= 20, f"view {v['id']} ({v['role']}) looks blank: {drawn} of its pixels drawn"
         if v["role"] in must_move:
             assert v["moves"] and np.abs(a - b).max() > 24, f"view {v['id']} ({v['role']}) did not move in 0.7 s"
     assert any(v["role"] in must_move for v in whole) or not must_move, "no view that must move on screen"
