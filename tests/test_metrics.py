@@ -93,24 +93,80 @@ def test_chamfer_distance_matches_naive(B, P, Q, backend):
     np.testing.assert_allclose(tiled.numpy(), got64.numpy(), rtol=1e-12, atol=1e-14)
 
 
-@pytest.mark.parametrize("leaf", [1, 4, 32])
-@pytest.mark.parametrize("P,Q", [(1, 1), (1, 2), (2, 2), (2, 300), (33, 5), (257, 100), (2048, 2048), (1000, 65)])
-def test_kd_chamfer_pairs_exact_against_brute_force(P, Q, leaf):
-    """fourd.ops.chamfer on random clouds, all-duplicate clouds and clouds with repeated points, both dtypes."""
+def _degenerate_clouds(rng, P):
+    """(5, P, 3) float64: random, one point repeated, collinear, coplanar, and half the points duplicated."""
+    out = rng.normal(size=(5, P, 3))
+    out[1] = out[1, :1]
+    out[2] = rng.normal(size=(P, 1)) * np.array([1.0, -2.0, 0.5]) + 0.1
+    out[3, :, 2] = 0.25
+    out[4, P // 2 :] = out[4, : P - P // 2]
+    return out
+
+
+@pytest.mark.parametrize("P,Q", [(1, 1), (1, 2), (2, 2), (2, 300), (33, 5), (257, 100), (2048, 2048), (1000, 65),
+                                 (31, 32), (64, 96), (4096, 512)])
+def test_kd_chamfer_pairs_exact_against_brute_force(P, Q):
+    """fourd.ops.chamfer on random, repeated-point, collinear, coplanar and half-duplicated clouds, both dtypes, on
+    one thread and on three (many chunks): equal to the float64 distance matrix to rounding."""
     from fourd.ops.chamfer import chamfer_pairs, prepare_clouds
 
     rng = np.random.default_rng(P * 7 + Q)
-    x = rng.normal(size=(3, P, 3))
-    y = rng.normal(size=(4, Q, 3)) * 0.5 + 0.2
-    y[1] = y[1, :1]  # one point repeated Q times
-    x[2, P // 2 :] = x[2, : P - P // 2]  # half the points duplicated
-    ii, jj = np.array([0, 1, 2, 0, 2]), np.array([0, 1, 3, 2, 1])
+    x = _degenerate_clouds(rng, P)
+    y = _degenerate_clouds(rng, Q) * 0.5 + 0.2
+    ii, jj = np.meshgrid(np.arange(5), np.arange(5), indexing="ij")
+    ii, jj = ii.reshape(-1), jj.reshape(-1)
     ref = np.array([brute_chamfer(x[i], y[j]) for i, j in zip(ii, jj)])
-    for dtype, rtol in ((np.float64, 1e-12), (np.float32, 1e-5)):
-        got = chamfer_pairs(prepare_clouds(x.astype(dtype), leaf=leaf), prepare_clouds(y.astype(dtype), leaf=leaf),
-                            ii, jj)
-        assert got.dtype == np.float64 and got.shape == (5,)
-        np.testing.assert_allclose(got, ref, rtol=rtol, atol=1e-12)
+    for dtype, rtol in ((np.float64, 1e-12), (np.float32, 2e-6)):
+        xd, yd = x.astype(dtype), y.astype(dtype)
+        # the float32 reference: the same squared distances formed in float32, their means in float64
+        want = ref if dtype == np.float64 else np.array([brute_chamfer(xd[i], yd[j]) for i, j in zip(ii, jj)])
+        for threads in (1, 3):
+            got = chamfer_pairs(prepare_clouds(xd, threads=threads), prepare_clouds(yd, threads=threads), ii, jj,
+                                threads=threads)
+            assert got.dtype == np.float64 and got.shape == (25,)
+            np.testing.assert_allclose(got, want, rtol=rtol, atol=1e-12)
+
+
+def test_kd_chamfer_pairs_identical_and_far_clouds():
+    """A cloud against itself is 0 exactly; against a copy moved far away, every point's nearest distance is the
+    move's length squared plus its own offset, so the mean is known in closed form."""
+    from fourd.ops.chamfer import chamfer_pairs, prepare_clouds
+
+    rng = np.random.default_rng(5)
+    x = rng.uniform(-1, 1, size=(2, 700, 3))
+    x[1] = x[1] * np.array([1.0, 0.0, 0.0])  # a segment on the x axis
+    a = prepare_clouds(x)
+    np.testing.assert_array_equal(chamfer_pairs(a, a, [0, 1], [0, 1]), 0.0)
+    far = x + np.array([0.0, 0.0, 50.0])
+    got = chamfer_pairs(a, prepare_clouds(far), [0, 1, 0], [0, 1, 1])
+    ref = [brute_chamfer(x[0], far[0]), brute_chamfer(x[1], far[1]), brute_chamfer(x[0], far[1])]
+    np.testing.assert_allclose(got, ref, rtol=1e-12)
+
+
+def test_kd_prepare_clouds_is_a_permutation_with_tight_boxes():
+    """The prepared points are the cloud's points (plus weight-0 copies of its first point) and every group / leaf
+    box is the exact box of its points."""
+    from fourd.ops.chamfer import GROUP, LEAF, prepare_clouds
+
+    rng = np.random.default_rng(2)
+    x = rng.normal(size=(3, 203, 3)).astype(np.float32)
+    x[2] = 0.5  # one point, 203 times
+    k = prepare_clouds(x, threads=2)
+    assert k.points.shape == (3, 3, 224) and k.num_points == 203
+    for c in range(3):
+        pts = k.points[c].T  # (224, 3)
+        real = pts[k.weights[c] == 1]
+        np.testing.assert_array_equal(np.sort(real.view("f4,f4,f4"), axis=0), np.sort(x[c].copy().view("f4,f4,f4"),
+                                                                                      axis=0))
+        np.testing.assert_array_equal(pts[k.weights[c] == 0], np.repeat(x[c, :1], 224 - 203, axis=0))
+        for size, lo, hi in ((GROUP, k.group_lo[c], k.group_hi[c]), (LEAF, k.leaf_lo[c], k.leaf_hi[c])):
+            blocks = pts.reshape(-1, size, 3)
+            np.testing.assert_array_equal(lo.T, blocks.min(axis=1))
+            np.testing.assert_array_equal(hi.T, blocks.max(axis=1))
+    # the kd order groups near points: in a unit cube of 2,048 points, the 64 group boxes are small and tile it
+    cube = prepare_clouds(rng.uniform(size=(1, 2048, 3)))
+    vol = np.prod(cube.group_hi[0] - cube.group_lo[0], axis=0)
+    assert vol.max() < 0.1 and 0.5 < vol.sum() <= 1.0
 
 
 def test_kd_chamfer_rejects_bad_input():
@@ -122,6 +178,8 @@ def test_kd_chamfer_rejects_bad_input():
         prepare_clouds(np.zeros((2, 0, 3)))
     with pytest.raises(ValueError, match="non-finite"):
         prepare_clouds(np.array([[[0.0, np.nan, 0.0]]]))
+    with pytest.raises(ValueError, match="threads must be >= 1"):
+        prepare_clouds(np.zeros((2, 5, 3)), threads=0)
     a = prepare_clouds(np.zeros((2, 5, 3), np.float32))
     with pytest.raises(ValueError, match="same dtype"):
         chamfer_pairs(a, prepare_clouds(np.zeros((2, 5, 3))), [0], [0])

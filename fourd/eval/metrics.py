@@ -156,17 +156,10 @@ def _numpy_clouds(t: torch.Tensor) -> np.ndarray:
 
 
 def _kd_pairs(x, y, ii, jj) -> np.ndarray:
-    """`fourd.ops.chamfer.chamfer_pairs` on as many numba threads as torch uses (``hardware.threads``)."""
-    import numba
-
+    """`fourd.ops.chamfer.chamfer_pairs` on as many threads as torch uses (``hardware.threads``)."""
     from fourd.ops.chamfer import chamfer_pairs
 
-    before = numba.get_num_threads()
-    numba.set_num_threads(max(1, min(numba.config.NUMBA_NUM_THREADS, torch.get_num_threads())))
-    try:
-        return chamfer_pairs(x, y, ii, jj)
-    finally:
-        numba.set_num_threads(before)
+    return chamfer_pairs(x, y, ii, jj, threads=torch.get_num_threads())
 
 
 def chamfer_distance(x, y, *, max_elements: Optional[int] = None, backend: str = "auto") -> torch.Tensor:

@@ -1,59 +1,184 @@
-"""Exact PointFlow Chamfer distances of many cloud pairs on the CPU: kd-ordered leaves, pruned dense blocks.
+"""Exact PointFlow Chamfer distances of many cloud pairs on the CPU: kd-ordered groups, pruned dense blocks.
 
 ``CD(x, y) = mean_i min_j |x_i - y_j|^2 + mean_j min_i |x_i - y_j|^2``, computed exactly (the same float
 operations as a brute-force loop, only fewer of them).
 
-Each cloud is prepared once (:func:`prepare_clouds`): its points are reordered by a balanced kd split (median
-of the widest axis, down to leaves of at most ``leaf`` points) and every leaf gets its axis-aligned box. For
-a directed term x -> y, each leaf of x is compared, as one dense ``L x L`` block, first with the y leaf whose
-box centre is nearest, then with every other y leaf whose box-to-box squared distance does not exceed the
-largest current nearest distance in the x leaf; the others cannot hold a nearest neighbour of any of its
-points. The box bound is computed with the same rounded operations as the distances themselves, so the
-pruning is exact in floating point too (float subtraction, squaring and addition are monotone).
+Each cloud is prepared once (:func:`prepare_clouds`): its points are reordered by a kd split (median of the widest
+axis) into groups of :data:`GROUP` points, each cut into leaves of :data:`LEAF` points, and every group and leaf
+gets its axis-aligned box. For a directed term x -> y, each group of x is compared, as dense ``GROUP x LEAF``
+blocks, first with the y group whose box centre is nearest, then with every other y group whose box-to-box
+squared distance does not exceed the largest current nearest distance in the x group; inside such a group, a leaf
+is skipped when no x point's squared distance to the leaf's box is within that point's current nearest distance.
+The boxes' bounds are computed with the same rounded operations as the distances themselves, so the pruning is
+exact in floating point too (float subtraction, squaring and addition are monotone).
 
-Prepared clouds are queried by many pairs, which is where this pays: in the generation metrics every cloud
-meets every cloud of the other set. Compiled with numba; the pairs run in parallel (``numba.set_num_threads``).
+Prepared clouds are queried by many pairs, which is where this pays: in the generation metrics every cloud meets
+every cloud of the other set. The kernels are compiled with numba (cached on disk) and release the GIL; the
+pairs run on a pool of Python threads (``threads``), in many small chunks, so that a thread slowed by another
+job on the machine leaves its share to the others. The box tests cost ``(P / GROUP) x (Q / GROUP)`` per pair:
+this is made for clouds of up to some thousands of points (2,048 in the paper's protocol).
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from concurrent.futures import ThreadPoolExecutor
+from typing import NamedTuple, Optional
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
-__all__ = ["KdClouds", "prepare_clouds", "chamfer_pairs"]
+__all__ = ["GROUP", "LEAF", "KdClouds", "prepare_clouds", "chamfer_pairs"]
 
-DEFAULT_LEAF = 32  # measured fastest of 8/16/32/64 for 2,048-point clouds (benchmarks/chamfer_prototypes.py)
+#: points per kd group: the x side of a dense block (a multiple of 8, so that AVX2 float32 lanes fill).
+GROUP = 32
+#: points per kd leaf inside a group: the y side of a dense block, and the unit of the per-point box test.
+LEAF = 16
+
+_CHUNKS_PER_THREAD = 8  # dynamic load balance: a slowed thread holds back at most about 1/8 of its share
 
 
 class KdClouds(NamedTuple):
     """C prepared clouds of P points each (see :func:`prepare_clouds`).
 
-    ``points`` (C, 3, P') kd-ordered coordinates (structure of arrays), P' = ``leaves * leaf_size`` >= P;
-    ``weights`` (C, P') float64, 1 for a real point and 0 for a padding copy; ``lo``, ``hi`` (C, 3, leaves)
-    leaf boxes; ``leaf_size`` points per leaf; ``num_points`` P.
+    ``points`` (C, 3, P') kd-ordered coordinates (structure of arrays), P' = P rounded up to a multiple of
+    :data:`GROUP`; ``weights`` (C, P') float64, 1 for a real point and 0 for a padding copy; ``group_lo``,
+    ``group_hi`` (C, 3, P' / GROUP) and ``leaf_lo``, ``leaf_hi`` (C, 3, P' / LEAF) boxes; ``num_points`` P.
     """
 
     points: np.ndarray
     weights: np.ndarray
-    lo: np.ndarray
-    hi: np.ndarray
-    leaf_size: int
+    group_lo: np.ndarray
+    group_hi: np.ndarray
+    leaf_lo: np.ndarray
+    leaf_hi: np.ndarray
     num_points: int
 
 
-def prepare_clouds(clouds, *, leaf: int = DEFAULT_LEAF) -> KdClouds:
-    """Reorder C clouds of P points by a balanced kd split into leaves of at most ``leaf`` points.
+# ---------------------------------------------------------------------------------------------------- preparation
+
+
+@njit(boundscheck=False, nogil=True, cache=True)
+def _select(points, axis, idx, lo, hi, k):
+    """Reorder idx[lo:hi] so that the k - lo points of smallest ``points[., axis]`` come first (Hoare quickselect,
+    middle pivot: balanced on sorted input and on repeated values)."""
+    while hi - lo > 1:
+        pivot = points[idx[(lo + hi - 1) // 2], axis]
+        i = lo - 1
+        j = hi
+        while True:
+            i += 1
+            while points[idx[i], axis] < pivot:
+                i += 1
+            j -= 1
+            while points[idx[j], axis] > pivot:
+                j -= 1
+            if i >= j:
+                break
+            idx[i], idx[j] = idx[j], idx[i]
+        # idx[lo:j + 1] <= pivot <= idx[j + 1:hi], lo <= j < hi - 1
+        if k <= j:
+            hi = j + 1
+        else:
+            lo = j + 1
+
+
+@njit(boundscheck=False, nogil=True, cache=True)
+def _prepare_range(clouds, num_points, points, weights, glo, ghi, llo, lhi, c0, c1):
+    """Fill the prepared arrays of clouds c0..c1-1 (clouds (C, P', 3), padded; points (C, 3, P'); the rest as
+    KdClouds; num_points P: the points from P on are padding)."""
+    padded = points.shape[2]
+    idx = np.empty(padded, np.int64)
+    stack = np.empty((128, 2), np.int64)
+    for c in range(c0, c1):
+        src = clouds[c]
+        for i in range(padded):
+            idx[i] = i
+        stack[0, 0], stack[0, 1] = 0, padded
+        top = 1
+        while top:
+            top -= 1
+            lo, hi = stack[top, 0], stack[top, 1]
+            n = hi - lo
+            if n <= LEAF:
+                continue
+            if n > GROUP:  # whole groups on each side
+                half = ((n // GROUP + 1) // 2) * GROUP
+            else:  # halves down to leaves (GROUP / LEAF is a power of two)
+                half = n // 2
+            axis = 0
+            widest = -1.0
+            for a in range(3):
+                mn = src[idx[lo], a]
+                mx = mn
+                for i in range(lo + 1, hi):
+                    v = src[idx[i], a]
+                    mn = min(mn, v)
+                    mx = max(mx, v)
+                if mx - mn > widest:
+                    widest = mx - mn
+                    axis = a
+            _select(src, axis, idx, lo, hi, lo + half)
+            stack[top, 0], stack[top, 1] = lo, lo + half
+            stack[top + 1, 0], stack[top + 1, 1] = lo + half, hi
+            top += 2
+        for i in range(padded):
+            for a in range(3):
+                points[c, a, i] = src[idx[i], a]
+            weights[c, i] = 1.0 if idx[i] < num_points else 0.0
+        for g in range(padded // LEAF):
+            for a in range(3):
+                mn = points[c, a, g * LEAF]
+                mx = mn
+                for i in range(g * LEAF + 1, (g + 1) * LEAF):
+                    mn = min(mn, points[c, a, i])
+                    mx = max(mx, points[c, a, i])
+                llo[c, a, g] = mn
+                lhi[c, a, g] = mx
+        per = GROUP // LEAF
+        for g in range(padded // GROUP):
+            for a in range(3):
+                mn = llo[c, a, g * per]
+                mx = lhi[c, a, g * per]
+                for s in range(g * per + 1, (g + 1) * per):
+                    mn = min(mn, llo[c, a, s])
+                    mx = max(mx, lhi[c, a, s])
+                glo[c, a, g] = mn
+                ghi[c, a, g] = mx
+
+
+def _run_chunks(fn, count: int, threads: int) -> None:
+    """Call ``fn(k0, k1)`` over [0, count) in chunks, on ``threads`` threads (the kernels release the GIL)."""
+    threads = max(1, min(int(threads), count))
+    if threads == 1:
+        fn(0, count)
+        return
+    chunks = min(count, threads * _CHUNKS_PER_THREAD)
+    bounds = np.linspace(0, count, chunks + 1).astype(np.int64)
+    with ThreadPoolExecutor(max_workers=threads) as pool:
+        for f in [pool.submit(fn, int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]:
+            f.result()
+
+
+def _default_threads(threads: Optional[int]) -> int:
+    if threads is not None:
+        if int(threads) < 1:
+            raise ValueError(f"threads must be >= 1, got {threads}")
+        return int(threads)
+    import torch
+
+    return torch.get_num_threads()
+
+
+def prepare_clouds(clouds, *, threads: Optional[int] = None) -> KdClouds:
+    """Reorder C clouds of P points by a kd split into groups of :data:`GROUP` and leaves of :data:`LEAF` points.
 
     Args:
-        clouds: (C, P, 3) float32 or float64 array, finite, P >= 1; the dtype is kept.
-        leaf: largest leaf size.
+        clouds: (C, P, 3) float32 or float64 array, finite, P >= 1; the dtype is kept (others become float32).
+        threads: threads to prepare on (default ``torch.get_num_threads()``, the run's ``hardware.threads``).
 
     Returns:
-        `KdClouds`. The number of leaves is a power of two; clouds whose P is not a multiple of the leaf size
-        are padded with copies of their first point (weight 0, so no mean counts them; a duplicate never
-        changes a minimum).
+        `KdClouds`. Clouds whose P is not a multiple of :data:`GROUP` are padded with copies of their first point
+        (weight 0, so no mean counts them; a duplicate never changes a minimum).
     """
     c = np.asarray(clouds)
     if c.ndim != 3 or c.shape[-1] != 3:
@@ -62,64 +187,57 @@ def prepare_clouds(clouds, *, leaf: int = DEFAULT_LEAF) -> KdClouds:
         c = c.astype(np.float32)
     if c.shape[1] < 1:
         raise ValueError(f"clouds need at least one point, got shape {c.shape}")
-    if leaf < 1:
-        raise ValueError(f"leaf must be >= 1, got {leaf}")
     if not np.isfinite(c).all():
         raise ValueError("clouds hold non-finite coordinates (NaN or inf)")
     C, P, _ = c.shape
-    leaves = 1
-    while leaves * leaf < P:
-        leaves *= 2
-    L = -(-P // leaves)
-    padded = leaves * L
-    w = np.ones((C, padded))
+    padded = -(-P // GROUP) * GROUP
     if padded > P:
         c = np.concatenate([c, np.repeat(c[:, :1], padded - P, axis=1)], axis=1)
-        w[:, P:] = 0.0
-    order = np.broadcast_to(np.arange(padded), (C, padded))
-    nodes = 1
-    while nodes < leaves:  # split every node at the median of its widest axis
-        a = c.reshape(C, nodes, -1, 3)
-        axis = (a.max(axis=2) - a.min(axis=2)).argmax(axis=-1)  # (C, nodes)
-        key = np.take_along_axis(a, axis[:, :, None, None], axis=3)[..., 0]  # (C, nodes, m)
-        o = np.argsort(key, axis=2, kind="stable")
-        c = np.take_along_axis(a, o[..., None], axis=2).reshape(C, padded, 3)
-        order = np.take_along_axis(order.reshape(C, nodes, -1), o, axis=2).reshape(C, padded)
-        nodes *= 2
-    w = np.take_along_axis(w, order, axis=1)
-    blocks = c.reshape(C, leaves, L, 3)
-    lo = np.ascontiguousarray(blocks.min(axis=2).transpose(0, 2, 1))  # (C, 3, leaves)
-    hi = np.ascontiguousarray(blocks.max(axis=2).transpose(0, 2, 1))
-    points = np.ascontiguousarray(c.transpose(0, 2, 1))  # (C, 3, P')
-    return KdClouds(points, np.ascontiguousarray(w), lo, hi, L, P)
+    c = np.ascontiguousarray(c)
+    points = np.empty((C, 3, padded), c.dtype)
+    weights = np.empty((C, padded))
+    glo = np.empty((C, 3, padded // GROUP), c.dtype)
+    ghi = np.empty_like(glo)
+    llo = np.empty((C, 3, padded // LEAF), c.dtype)
+    lhi = np.empty_like(llo)
+    if C:
+        _run_chunks(lambda a, b: _prepare_range(c, P, points, weights, glo, ghi, llo, lhi, a, b), C,
+                    _default_threads(threads))
+    return KdClouds(points, weights, glo, ghi, llo, lhi, P)
 
 
-@njit(boundscheck=False, cache=True)
-def _directed_sum(xp, xw, xlo, xhi, lx, yp, ylo, yhi, ly):
-    """sum_i w_i min_j |x_i - y_j|^2 for one prepared pair (x: points (3, P'), y: points (3, Q'))."""
-    nx = xlo.shape[1]
-    ny = ylo.shape[1]
+# ---------------------------------------------------------------------------------------------------- distances
+
+
+@njit(boundscheck=False, nogil=True, cache=True)
+def _directed_sum(xp, xw, xglo, xghi, yp, yglo, yghi, yllo, ylhi, lb, cen, best, spare):
+    """sum_i w_i min_j |x_i - y_j|^2 of one prepared pair (x: points (3, P'), y: points (3, Q')).
+
+    ``lb``, ``cen`` (Q' / GROUP,), ``best``, ``spare`` (GROUP,): workspace. The dense block alternates between
+    ``best`` and ``spare`` (a min stored back where it was loaded from becomes a masked store, slow on AMD).
+    """
     zero = xp.dtype.type(0)
-    lb = np.empty(ny, xp.dtype)
-    cen = np.empty(ny, xp.dtype)
-    best = np.empty(lx, xp.dtype)
+    per = GROUP // LEAF
+    ny = yglo.shape[1]
     total = 0.0
-    for i in range(nx):
-        a0, a1, a2 = xlo[0, i], xlo[1, i], xlo[2, i]
-        b0, b1, b2 = xhi[0, i], xhi[1, i], xhi[2, i]
+    for g in range(xglo.shape[1]):
+        p0 = g * GROUP
+        x0 = xp[0, p0 : p0 + GROUP]
+        x1 = xp[1, p0 : p0 + GROUP]
+        x2 = xp[2, p0 : p0 + GROUP]
+        a0, a1, a2 = xglo[0, g], xglo[1, g], xglo[2, g]
+        b0, b1, b2 = xghi[0, g], xghi[1, g], xghi[2, g]
         for j in range(ny):  # box-to-box squared distance, and the distance of the box centres (x4)
-            g0 = max(ylo[0, j] - b0, a0 - yhi[0, j], zero)
-            g1 = max(ylo[1, j] - b1, a1 - yhi[1, j], zero)
-            g2 = max(ylo[2, j] - b2, a2 - yhi[2, j], zero)
+            g0 = max(yglo[0, j] - b0, a0 - yghi[0, j], zero)
+            g1 = max(yglo[1, j] - b1, a1 - yghi[1, j], zero)
+            g2 = max(yglo[2, j] - b2, a2 - yghi[2, j], zero)
             lb[j] = g0 * g0 + g1 * g1 + g2 * g2
-            e0 = (ylo[0, j] + yhi[0, j]) - (a0 + b0)
-            e1 = (ylo[1, j] + yhi[1, j]) - (a1 + b1)
-            e2 = (ylo[2, j] + yhi[2, j]) - (a2 + b2)
+            e0 = (yglo[0, j] + yghi[0, j]) - (a0 + b0)
+            e1 = (yglo[1, j] + yghi[1, j]) - (a1 + b1)
+            e2 = (yglo[2, j] + yghi[2, j]) - (a2 + b2)
             cen[j] = e0 * e0 + e1 * e1 + e2 * e2
         first = np.argmin(cen)
-        p0 = i * lx
-        x0, x1, x2 = xp[0, p0 : p0 + lx], xp[1, p0 : p0 + lx], xp[2, p0 : p0 + lx]  # contiguous views
-        for p in range(lx):
+        for p in range(GROUP):
             best[p] = np.inf
         bound = np.inf
         for step in range(ny):
@@ -128,40 +246,66 @@ def _directed_sum(xp, xw, xlo, xhi, lx, yp, ylo, yhi, ly):
             else:
                 j = step - 1 if step - 1 < first else step
                 if lb[j] > bound:
-                    continue  # no point of leaf j is nearer than every current best of leaf i
-            q0 = j * ly
-            for q in range(q0, q0 + ly):
-                y0, y1, y2 = yp[0, q], yp[1, q], yp[2, q]
-                for p in range(lx):
-                    d0 = x0[p] - y0
-                    d1 = x1[p] - y1
-                    d2 = x2[p] - y2
-                    d = d0 * d0 + d1 * d1 + d2 * d2
-                    best[p] = d if d < best[p] else best[p]
+                    continue  # no point of group j is nearer than every current best of group g
+            for s in range(j * per, (j + 1) * per):
+                if step > 0:  # skip a leaf no x point can reach within its current best
+                    l0, l1, l2 = yllo[0, s], yllo[1, s], yllo[2, s]
+                    h0, h1, h2 = ylhi[0, s], ylhi[1, s], ylhi[2, s]
+                    hit = 0
+                    for p in range(GROUP):
+                        c0 = max(l0 - x0[p], x0[p] - h0, zero)
+                        c1 = max(l1 - x1[p], x1[p] - h1, zero)
+                        c2 = max(l2 - x2[p], x2[p] - h2, zero)
+                        hit += (c0 * c0 + c1 * c1 + c2 * c2) <= best[p]
+                    if hit == 0:
+                        continue
+                for q in range(s * LEAF, (s + 1) * LEAF, 2):
+                    y0, y1, y2 = yp[0, q], yp[1, q], yp[2, q]
+                    for p in range(GROUP):
+                        d0 = x0[p] - y0
+                        d1 = x1[p] - y1
+                        d2 = x2[p] - y2
+                        spare[p] = min(best[p], d0 * d0 + d1 * d1 + d2 * d2)
+                    y0, y1, y2 = yp[0, q + 1], yp[1, q + 1], yp[2, q + 1]
+                    for p in range(GROUP):
+                        d0 = x0[p] - y0
+                        d1 = x1[p] - y1
+                        d2 = x2[p] - y2
+                        best[p] = min(spare[p], d0 * d0 + d1 * d1 + d2 * d2)
             bound = best[0]
-            for p in range(1, lx):
+            for p in range(1, GROUP):
                 bound = max(bound, best[p])
-        for p in range(lx):
+        for p in range(GROUP):
             total += xw[p0 + p] * best[p]
     return total
 
 
-@njit(parallel=True, cache=True)
-def _pairs(xp, xw, xlo, xhi, lx, nxp, yp, yw, ylo, yhi, ly, nyp, ii, jj):
-    out = np.empty(len(ii))
-    for k in prange(len(ii)):
+@njit(boundscheck=False, nogil=True, cache=True)
+def _pair_range(xp, xw, xglo, xghi, xllo, xlhi, nx, yp, yw, yglo, yghi, yllo, ylhi, ny, ii, jj, out, k0, k1):
+    """out[k] = CD(x[ii[k]], y[jj[k]]) for k0 <= k < k1."""
+    dt = xp.dtype
+    lbx = np.empty(yglo.shape[2], dt)
+    cenx = np.empty(yglo.shape[2], dt)
+    lby = np.empty(xglo.shape[2], dt)
+    ceny = np.empty(xglo.shape[2], dt)
+    best = np.empty(GROUP, dt)
+    spare = np.empty(GROUP, dt)
+    for k in range(k0, k1):
         a, b = ii[k], jj[k]
-        out[k] = (_directed_sum(xp[a], xw[a], xlo[a], xhi[a], lx, yp[b], ylo[b], yhi[b], ly) / nxp
-                  + _directed_sum(yp[b], yw[b], ylo[b], yhi[b], ly, xp[a], xlo[a], xhi[a], lx) / nyp)
-    return out
+        fwd = _directed_sum(xp[a], xw[a], xglo[a], xghi[a], yp[b], yglo[b], yghi[b], yllo[b], ylhi[b],
+                            lbx, cenx, best, spare)
+        bwd = _directed_sum(yp[b], yw[b], yglo[b], yghi[b], xp[a], xglo[a], xghi[a], xllo[a], xlhi[a],
+                            lby, ceny, best, spare)
+        out[k] = fwd / nx + bwd / ny
 
 
-def chamfer_pairs(x: KdClouds, y: KdClouds, ii, jj) -> np.ndarray:
+def chamfer_pairs(x: KdClouds, y: KdClouds, ii, jj, *, threads: Optional[int] = None) -> np.ndarray:
     """PointFlow Chamfer distance of the cloud pairs (x[ii[k]], y[jj[k]]).
 
     Args:
         x, y: prepared clouds (`prepare_clouds`) of the same dtype.
         ii, jj: (K,) int indices into x and y.
+        threads: threads to run on (default ``torch.get_num_threads()``, the run's ``hardware.threads``).
 
     Returns:
         (K,) float64 (the squared distances are formed in the clouds' dtype, the means in float64).
@@ -174,5 +318,8 @@ def chamfer_pairs(x: KdClouds, y: KdClouds, ii, jj) -> np.ndarray:
         raise ValueError(f"ii and jj must be (K,) of one length, got {ii.shape} and {jj.shape}")
     if len(ii) and (ii.min() < 0 or ii.max() >= len(x.points) or jj.min() < 0 or jj.max() >= len(y.points)):
         raise ValueError(f"pair indices out of range: {len(x.points)} x clouds, {len(y.points)} y clouds")
-    return _pairs(x.points, x.weights, x.lo, x.hi, x.leaf_size, float(x.num_points),
-                  y.points, y.weights, y.lo, y.hi, y.leaf_size, float(y.num_points), ii, jj)
+    out = np.empty(len(ii))
+    if len(ii):
+        args = (*x[:6], float(x.num_points), *y[:6], float(y.num_points), ii, jj, out)
+        _run_chunks(lambda a, b: _pair_range(*args, a, b), len(ii), _default_threads(threads))
+    return out
