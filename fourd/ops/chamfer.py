@@ -251,22 +251,26 @@ def _directed_sum(xp, xw, xglo, xghi, yp, yglo, yghi, yllo, ylhi, lb, cen, best,
                 if step > 0:  # skip a leaf no x point can reach within its current best
                     l0, l1, l2 = yllo[0, s], yllo[1, s], yllo[2, s]
                     h0, h1, h2 = ylhi[0, s], ylhi[1, s], ylhi[2, s]
-                    hit = 0
+                    hit = False  # a bool OR vectorises; an int count widens to int64 lanes
                     for p in range(GROUP):
                         c0 = max(l0 - x0[p], x0[p] - h0, zero)
                         c1 = max(l1 - x1[p], x1[p] - h1, zero)
                         c2 = max(l2 - x2[p], x2[p] - h2, zero)
-                        hit += (c0 * c0 + c1 * c1 + c2 * c2) <= best[p]
-                    if hit == 0:
+                        hit |= (c0 * c0 + c1 * c1 + c2 * c2) <= best[p]
+                    if not hit:
                         continue
-                for q in range(s * LEAF, (s + 1) * LEAF, 2):
-                    y0, y1, y2 = yp[0, q], yp[1, q], yp[2, q]
+                q0 = s * LEAF
+                ys0 = yp[0, q0 : q0 + LEAF]  # views: indices from range(LEAF) need no negative-index check
+                ys1 = yp[1, q0 : q0 + LEAF]
+                ys2 = yp[2, q0 : q0 + LEAF]
+                for q in range(0, LEAF, 2):
+                    y0, y1, y2 = ys0[q], ys1[q], ys2[q]
                     for p in range(GROUP):
                         d0 = x0[p] - y0
                         d1 = x1[p] - y1
                         d2 = x2[p] - y2
                         spare[p] = min(best[p], d0 * d0 + d1 * d1 + d2 * d2)
-                    y0, y1, y2 = yp[0, q + 1], yp[1, q + 1], yp[2, q + 1]
+                    y0, y1, y2 = ys0[q + 1], ys1[q + 1], ys2[q + 1]
                     for p in range(GROUP):
                         d0 = x0[p] - y0
                         d1 = x1[p] - y1
