@@ -10,16 +10,13 @@ paper's batch size) and DDIM sampling with and without classifier-free guidance.
 from __future__ import annotations
 
 import argparse
-import time
 
 import torch
 
 from fourd.diffusion import GaussianDiffusion
 from fourd.nn.condition import PointCloudEncoder
 from fourd.nn.prior import PriorTransformer
-from _timing import timeit  # noqa: E402  (benchmarks/ is the script folder)
-
-
+from _timing import figure, machine, timeit  # noqa: E402  (benchmarks/ is the script folder)
 
 
 def main():
@@ -40,8 +37,9 @@ def main():
     diffusion = GaussianDiffusion(schedule="cosine", objective="x0", num_train_timesteps=1000)
     n_prior = sum(p.numel() for p in prior.parameters())
     n_enc = sum(p.numel() for p in encoder.parameters())
-    print(f"threads={args.threads} layout={args.layout} prior params={n_prior / 1e6:.1f} M "
-          f"encoder params={n_enc / 1e6:.2f} M")
+    print(f"machine: {machine()}; layout={args.layout}", flush=True)
+    figure("prior parameters", n_prior / 1e6, "M", f"layout {args.layout}")
+    figure("condition encoder parameters", n_enc / 1e6, "M")
 
     opt = torch.optim.Adam(list(prior.parameters()) + list(encoder.parameters()), lr=1e-5)
     z = torch.randn(args.train_batch, latent_dim)
@@ -54,7 +52,8 @@ def main():
         opt.step()
 
     t = timeit(train_step, args.repeats)
-    print(f"train step (batch {args.train_batch}, encoder + prior fwd/bwd + Adam): {t * 1e3:.0f} ms")
+    figure(f"train step (batch {args.train_batch}, encoder + prior fwd/bwd + Adam)", t * 1e3, "ms",
+           f"layout {args.layout}")
 
     prior.eval()
     encoder.eval()
@@ -65,7 +64,8 @@ def main():
         t = timeit(lambda: diffusion.sample(prior, (args.batch, latent_dim), sampler="ddim", steps=args.steps,
                                             cond=cond, guidance_scale=scale, generator=g), 1)
         kind = "conditional" if scale == 1.0 else f"guided (scale {scale}, doubled batch)"
-        print(f"DDIM {args.steps} steps, {args.batch} samples, {kind}: {t:.2f} s ({t / args.batch:.2f} s/sample)")
+        figure(f"DDIM {args.steps} steps, {args.batch} samples, {kind}", t, "s",
+               f"{t / args.batch:.2f} s per sample, layout {args.layout}")
 
 
 if __name__ == "__main__":

@@ -4,7 +4,7 @@ Parts (each row says ok / FAIL / SKIP and what it measured):
 
 1. the CUDA-marked tests (``pytest -m gpu``);
 2. the generation metrics per frame pair: the scipy kd-tree loop and the ``kdtree`` backend on the CPU, the
-   ``matmul`` backend on the GPU (benchmarks/metrics.py's data);
+   ``matmul`` backend on the GPU (benchmarks/bench_metrics.py's data);
 3. generation speed: ``benchmarks/generation_speed.py`` on the CPU (``--quick``) and on the GPU (paper sizes,
    resolutions 128 and 256, T = 16), its own printout saved beside the table;
 4. ``--steps`` training steps of each stage (sdf, deformation, then diffusion on those two) at the paper's network
@@ -29,6 +29,10 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))  # this checkout's fourd, also for the subprocesses (PYTHONPATH below)
 import torch  # noqa: E402
+
+sys.path.insert(0, str(ROOT / "benchmarks"))
+from _timing import machine  # noqa: E402  (benchmarks/ is the script folder)
+
 # tiny networks for --tiny (tests/conftest.py's TINY_* sizes)
 TINY_NET = ["model.net.plane_channels=8", "model.net.plane_resolution=8", "model.net.encoder_hidden=16",
             "model.net.encoder_blocks=1", "model.net.encoder_unet=false"]
@@ -46,9 +50,10 @@ class Table:
     def __init__(self):
         self.rows = []
 
-    def add(self, part: str, status: str, result: str) -> None:
+    def add(self, part: str, status: str, result: str, device=None) -> None:
+        """One row; its printed line ends with the machine it ran on (the table has it in the environment row)."""
         self.rows.append((part, status, result))
-        print(f"[device_check] {part}: {status} {result}", flush=True)
+        print(f"[device_check] {part}: {status} {result} | {machine(device)}", flush=True)
 
     def skip(self, part: str, why: str) -> None:
         self.add(part, "SKIP", why)
@@ -86,29 +91,41 @@ def gpu_tests(table: Table, out: Path, cuda: bool, timeout: float) -> None:
     table.add("CUDA-marked tests", "ok" if rc == 0 else "FAIL", f"{last_line(out / 'gpu_tests.log')} ({dt:.0f} s)")
 
 
+def time_metrics(samples, refs, device: str, backend: str) -> float:
+    """Seconds of one `generation_metrics` call (raw distances, no progress bar)."""
+    from fourd.eval.metrics import generation_metrics
+
+    t0 = time.perf_counter()
+    generation_metrics(samples, refs, normalization="none", progress=False, device=device, backend=backend)
+    if device == "cuda":
+        torch.cuda.synchronize()
+    return time.perf_counter() - t0
+
+
 def metrics(table: Table, cuda: bool, tiny: bool) -> None:
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    from metrics import frame_pairs, kdtree_loop, make_sequences, time_metrics
+    from bench_metrics import frame_pairs, kdtree_loop, make_sequences
 
     S, T, P = (3, 2, 128) if tiny else (16, 16, 2048)
     a, b = make_sequences(S, T, P, seed=0), make_sequences(S, T, P, seed=1)
     m = min(64, S * T)
-    kdtree_loop(a.reshape(-1, P, 3)[:2].double().numpy(), b.reshape(-1, P, 3)[:2].double().numpy())
+    workers = torch.get_num_threads()
+    kdtree_loop(a.reshape(-1, P, 3)[:2].double().numpy(), b.reshape(-1, P, 3)[:2].double().numpy(), workers)
     t0 = time.perf_counter()
-    kdtree_loop(a.reshape(-1, P, 3)[:m].double().numpy(), b.reshape(-1, P, 3)[:m].double().numpy())
+    kdtree_loop(a.reshape(-1, P, 3)[:m].double().numpy(), b.reshape(-1, P, 3)[:m].double().numpy(), workers)
     base = (time.perf_counter() - t0) / m
-    time_metrics(a[:2, :1], b[:2, :1], device="cpu", backend="kdtree")  # compile / load the numba cache
-    ours = time_metrics(a, b, device="cpu", backend="kdtree") / frame_pairs(S, T)
+    time_metrics(a[:2, :1], b[:2, :1], "cpu", "kdtree")  # numba start and the cache load
+    ours = time_metrics(a, b, "cpu", "kdtree") / frame_pairs(S, T)
     table.add("metrics, CPU", "ok", f"kd-tree loop {base * 1e3:.3f} ms, kdtree backend {ours * 1e3:.4f} ms per "
               f"frame pair ({base / ours:.1f}x; S={S}, T={T}, P={P})")
     if not cuda:
         return table.skip("metrics, GPU", "no CUDA device: the matmul backend on the GPU not timed")
     S2 = 4 if tiny else 64
     a, b = make_sequences(S2, T, P, seed=0), make_sequences(S2, T, P, seed=1)
-    time_metrics(a[:2], b[:2], device="cuda", backend="matmul")  # warm-up
-    gpu = time_metrics(a, b, device="cuda", backend="matmul") / frame_pairs(S2, T)
+    time_metrics(a[:2], b[:2], "cuda", "matmul")  # warm-up
+    gpu = time_metrics(a, b, "cuda", "matmul") / frame_pairs(S2, T)
     table.add("metrics, GPU", "ok", f"matmul backend {gpu * 1e3:.4f} ms per frame pair (S={S2}, T={T}, P={P}): "
-              f"{base / gpu:.1f}x the CPU kd-tree loop, {ours / gpu:.1f}x the CPU kdtree backend")
+              f"{base / gpu:.1f}x the CPU kd-tree loop, {ours / gpu:.1f}x the CPU kdtree backend",
+              device="cuda")
 
 
 def generation_speed(table: Table, out: Path, cuda: bool, tiny: bool, timeout: float) -> None:
@@ -166,8 +183,7 @@ def main() -> int:
     cuda = torch.cuda.is_available()
     table = Table()
     name = torch.cuda.get_device_name(0) if cuda else "none"
-    table.add("environment", "ok", f"torch {torch.__version__}, CUDA device: {name}, CPU threads "
-              f"{torch.get_num_threads()}, logs in {out}")
+    table.add("environment", "ok", f"torch {torch.__version__}, CUDA device: {name}, {machine()}, logs in {out}")
     t0 = time.perf_counter()
     share = lambda f: max(30.0, f * args.budget)  # noqa: E731
     gpu_tests(table, out, cuda, share(0.15))

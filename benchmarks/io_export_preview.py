@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -17,9 +16,7 @@ import trimesh
 
 from fourd.data.formats import MeshSequence
 from fourd.io import export_sequence, read_animated_glb, render_frames, save_gif, save_strip, write_animated_glb
-from _timing import timeit  # noqa: E402  (benchmarks/ is the script folder)
-
-
+from _timing import figure, machine, timeit  # noqa: E402  (benchmarks/ is the script folder)
 
 
 def main():
@@ -37,25 +34,28 @@ def main():
     verts = verts + rng.normal(scale=0.002, size=verts.shape)
     seq = MeshSequence(verts.astype(np.float32), mesh.faces)
     nf, nv, nt = len(mesh.faces), len(mesh.vertices), args.frames
-    print(f"mesh: {nf} faces, {nv} vertices, {nt} frames, images {args.size}x{args.size}")
+    print(f"machine: {machine()}; mesh: {nf} faces, {nv} vertices, {nt} frames, images {args.size}x{args.size}",
+          flush=True)
+    what = f"{nf} faces, {nt} frames"
 
     dt = timeit(lambda: render_frames(seq, size=args.size), args.repeats)
-    print(f"render_frames: {1000 * dt / nt:.1f} ms/frame ({1000 * dt:.0f} ms for {nt} frames, incl. figure setup)")
+    figure(f"render_frames ({what}, {args.size} px)", 1000 * dt / nt, "ms per frame",
+           f"{1000 * dt:.0f} ms for {nt} frames, figure setup included")
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         dt = timeit(lambda: write_animated_glb(tmp / "a.glb", seq, fps=10), args.repeats)
         size_mb = (tmp / "a.glb").stat().st_size / 2**20
-        print(f"write_animated_glb: {1000 * dt:.1f} ms, {size_mb:.2f} MiB")
+        figure(f"write_animated_glb ({what})", 1000 * dt, "ms", f"{size_mb:.2f} MiB")
         dt = timeit(lambda: read_animated_glb(tmp / "a.glb"), args.repeats)
         back, _ = read_animated_glb(tmp / "a.glb")
         err = float(np.abs(back.vertices - seq.vertices).max())
-        print(f"read_animated_glb: {1000 * dt:.1f} ms, max round-trip error {err:.2e}")
+        figure(f"read_animated_glb ({what})", 1000 * dt, "ms", f"max round-trip error {err:.2e}")
         dt = timeit(lambda: export_sequence(seq, tmp, "s", formats=("glb", "obj", "anime", "npz")), args.repeats)
-        print(f"export_sequence (glb, obj x{nt}, anime, npz): {1000 * dt:.0f} ms")
+        figure(f"export_sequence (glb, obj x{nt}, anime, npz; {what})", 1000 * dt, "ms")
         dt = timeit(lambda: save_strip(tmp / "s.png", [seq, seq], num_frames=6, size=160), 1)
-        print(f"save_strip (2 rows x 6 frames, 160 px): {1000 * dt:.0f} ms")
+        figure("save_strip (2 rows x 6 frames, 160 px)", 1000 * dt, "ms")
         dt = timeit(lambda: save_gif(tmp / "s.gif", seq, fps=10, size=args.size), 1)
-        print(f"save_gif ({nt} frames): {1000 * dt:.0f} ms")
+        figure(f"save_gif ({nt} frames, {args.size} px)", 1000 * dt, "ms")
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
 """Preprocessing speed: ground-truth SDF points per second per core on a ~20k-face mesh, and sequences per minute.
 
-    python benchmarks/preprocess.py [--faces 20000] [--points 300000] [--threads 1 2] [--sequences 8]
+    python benchmarks/bench_preprocess.py [--faces 20000] [--points 300000] [--threads 1 2] [--sequences 8]
 
 Sign: libigl fast_winding_number; distance: libigl point_mesh_squared_distance (see fourd/ops/mesh_sdf.py).
 The sequences-per-minute figure runs the real preprocessing (paper sizes by default) on synthetic sequences.
@@ -16,8 +16,11 @@ import tempfile
 import time
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _timing import figure, machine  # noqa: E402  (benchmarks/ is the script folder)
 
-def sdf_rate(faces: int, points: int, threads: int) -> str:
+
+def sdf_rate(faces: int, points: int, threads: int) -> None:
     code = f"""
 import time, numpy as np, trimesh
 from fourd.ops.mesh_sdf import mesh_signed_distance
@@ -35,10 +38,11 @@ print(len(mesh.faces), dt)
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout.split()
     nf, dt = int(out[0]), float(out[1])
     rate = points / dt
-    return f"SDF  {nf:6d} faces  {points} points  {threads} thread(s): {dt:6.2f} s  {rate:9.0f} points/s  {rate / threads:9.0f} points/s/core"
+    figure(f"ground-truth SDF points ({nf} faces, {points} points, {threads} thread(s))", rate / threads,
+           "points/s per core", f"{dt:.2f} s, {rate:.0f} points/s")
 
 
-def sequences_per_minute(count: int, workers: int, paper: bool) -> str:
+def sequences_per_minute(count: int, workers: int, paper: bool) -> None:
     from fourd.data.preprocess import preprocess_dataset
     from fourd.data.synthetic import SyntheticConfig, generate_dataset
 
@@ -57,7 +61,8 @@ def sequences_per_minute(count: int, workers: int, paper: bool) -> str:
         preprocess_dataset(cfg, progress=False)
         dt = time.perf_counter() - t
     label = "paper sizes (200k + 2x100k SDF points, 10k occupancy/frame)" if paper else "quickstart sizes"
-    return f"preprocess {len(files)} sequences, {label}, {workers} worker(s): {dt:6.1f} s = {60 * len(files) / dt:6.1f} sequences/min"
+    figure(f"preprocess {len(files)} sequences ({label}, {workers} worker(s))", 60 * len(files) / dt,
+           "sequences/min", f"{dt:.1f} s")
 
 
 def main():
@@ -68,11 +73,12 @@ def main():
     ap.add_argument("--sequences", type=int, default=8)
     ap.add_argument("--workers", type=int, default=2)
     args = ap.parse_args()
+    print(f"machine: {machine()}", flush=True)
     for th in args.threads:
-        print(sdf_rate(args.faces, args.points, th), flush=True)
+        sdf_rate(args.faces, args.points, th)
     if args.sequences:
-        print(sequences_per_minute(args.sequences, args.workers, paper=True), flush=True)
-        print(sequences_per_minute(args.sequences, args.workers, paper=False), flush=True)
+        sequences_per_minute(args.sequences, args.workers, paper=True)
+        sequences_per_minute(args.sequences, args.workers, paper=False)
 
 
 if __name__ == "__main__":
