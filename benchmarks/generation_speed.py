@@ -17,16 +17,20 @@ extrapolated (plus the measured marching-cubes time).
 from __future__ import annotations
 
 import argparse
-import math
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
-from fourd.ops.extract import evaluate_field, extract_mesh, grid_points
-from fourd.ops.lbs import linear_blend_skinning
-from fourd.ops.triplane import sample_planes
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _timing import figure, machine  # noqa: E402  (benchmarks/ is the script folder)
+
+from fourd.ops.extract import evaluate_field, extract_mesh, grid_points  # noqa: E402
+from fourd.ops.lbs import linear_blend_skinning  # noqa: E402
+from fourd.ops.triplane import sample_planes  # noqa: E402
 
 
 def parse_args():
@@ -41,16 +45,7 @@ def parse_args():
     p.add_argument("--coarse-resolution", type=int, default=33)
     p.add_argument("--band", type=float, default=1.5)
     p.add_argument("--band-corner", default="nearest", choices=["nearest", "farthest"],
-                   help="extract_mesh's band test (fourd.ops.extract)")
-    p.add_argument("--compare-band-corners", action="store_true",
-                   help="only: one extraction per resolution with each band test, side by side, then exit")
-    p.add_argument("--sdf-checkpoint", default=None,
-                   help="with --compare-band-corners: a trained SDF run or .ckpt instead of random weights")
-    p.add_argument("--items", nargs="+", default=None,
-                   help="with --sdf-checkpoint: cache item .npz files whose frame-0 vertices (mesh_vertices) are "
-                        "encoded into the shapes extracted (default: N(0, 1) latents, see --latent-seeds)")
-    p.add_argument("--latent-seeds", type=int, nargs="+", default=[0],
-                   help="with --sdf-checkpoint and no --items: shapes decoded from N(0, 1) latents with these seeds")
+                   help="extract_mesh's band test (fourd.ops.extract; benchmarks/bench_extract.py compares them)")
     p.add_argument("--baseline-frames", type=int, default=1, help="frames the per-frame baseline really runs")
     p.add_argument("--baseline-max", type=int, default=128,
                    help="run baseline frames up to this resolution; above, estimate from timed points")
@@ -194,53 +189,6 @@ def verdict(ok):
     return "MET" if ok else "MISSED"
 
 
-def checkpoint_fields(args, device):
-    """(seed, sdf_fn, FLOPs per point) of shapes decoded by a trained SDF checkpoint from N(0, 1) latents."""
-    from fourd.systems.sdf import SDFModule
-
-    net = SDFModule.load_from_checkpoint(args.sdf_checkpoint, map_location=device).net
-    flops = sum(2 * m.in_features * m.out_features for m in net.decoder.modules() if isinstance(m, torch.nn.Linear))
-    for seed in args.items or args.latent_seeds:
-        with torch.inference_mode():
-            if args.items:
-                with np.load(seed, allow_pickle=False) as item:
-                    v0 = torch.as_tensor(item["mesh_vertices"][0], dtype=torch.float32, device=device)
-                latent = net.encode(v0[None])
-            else:
-                latent = torch.randn(1, net.latent_dim, generator=torch.Generator().manual_seed(seed)).to(device)
-            planes = net.decode_planes(latent)
-
-        def fn(p, planes=planes):
-            return net.sdf(planes, p[None])[0]
-
-        yield seed, fn, flops
-
-
-def compare_band_corners(sdf3, args, flops3, layer_rate):
-    """Today's band test (nearest corner) against the Lipschitz-tight one (farthest corner), in one run; the mesh
-    difference in voxels (and against dense where ``res <= --dense-max``)."""
-    for res in args.resolutions:
-        with torch.inference_mode():
-            if not bool((sdf3(grid_points(17, device=args.device)) < 0).any()):
-                print(f"resolution {res}: the field has no inside on a 17^3 probe grid; skipped")
-                continue
-        print(f"\n=== band test at resolution {res} ===")
-        out = {}
-        for corner in ("nearest", "farthest"):
-            v, f, st, t = extract(sdf3, res, args, band_corner=corner)
-            rate = st.points_evaluated / st.eval_seconds
-            out[corner] = (v, f, st, t)
-            print(f"{corner:8s}: {t:.2f} s, {st.points_evaluated:,} points ({100 * st.fraction_evaluated:.2f}% of grid), "
-                  f"faces {len(f):,}; field {100 * rate * flops3 / layer_rate:.0f}% of the MLP-shaped layer")
-        (vn, fn_, sn, tn), (vf, ff, sf, tf) = out["nearest"], out["farthest"]
-        print(f"farthest vs nearest: {tn / tf:.2f}x faster, {sf.points_evaluated / sn.points_evaluated:.2f}x the points, "
-              f"mesh Hausdorff {hausdorff(vn, vf) * (res - 1):.3f} voxels")
-        if res <= args.dense_max:
-            vd, fd, _, td = extract(sdf3, res, args, method="dense")
-            print(f"dense {td:.2f} s: Hausdorff to nearest {hausdorff(vn, vd) * (res - 1):.3f}, to farthest "
-                  f"{hausdorff(vf, vd) * (res - 1):.3f} voxels")
-
-
 # ------------------------------------------------------------------------------------------ main
 def main():
     args = parse_args()
@@ -252,58 +200,54 @@ def main():
         args.coarse_resolution = min(args.coarse_resolution, 9)
     device = args.device
     gen = torch.Generator().manual_seed(args.seed)
-    print(f"device={device} threads={torch.get_num_threads()} cpu_capability={torch.backends.cpu.get_cpu_capability()}"
-          f" precision={args.precision} compile={args.compile} quick={args.quick}")
 
+    def fig(name, value, unit="", note="", **kw):
+        return figure(name, value, unit, note, device=device, **kw)
+
+    print(f"machine: {machine(device)}; device={device} precision={args.precision} compile={args.compile} "
+          f"quick={args.quick}", flush=True)
     mm_size = 1024 if args.quick else 4096
     fp32_rate = matmul_rate(device, torch.float32, mm_size)
     bf16_rate = matmul_rate(device, torch.bfloat16, mm_size)
-    print(f"matmul {mm_size}^2: fp32 {fp32_rate / 1e9:.0f} GFLOP/s, bf16 {bf16_rate / 1e9:.0f} GFLOP/s "
-          f"({bf16_rate / fp32_rate:.1f}x)")
+    fig(f"matmul {mm_size}^2, fp32", fp32_rate / 1e9, "GFLOP/s")
+    fig(f"matmul {mm_size}^2, bf16", bf16_rate / 1e9, "GFLOP/s", f"{bf16_rate / fp32_rate:.1f}x fp32")
 
     sdf3, field4d, flops3, flops4, raw3, scale3 = build_fields(args, device)
     width = 64 if args.quick else 512
     layer_rate = mlp_layer_rate(device, torch.float32, args.batch_points, width)
-    print(f"MLP-shaped layer ({args.batch_points}x{width} @ {width}x{width}) fp32: {layer_rate / 1e9:.0f} GFLOP/s")
-    print(f"field FLOPs/point (Linear layers only): ours {flops3 / 1e6:.2f} MFLOP, per-frame baseline "
-          f"{flops4 / 1e6:.2f} MFLOP")
+    fig(f"MLP-shaped layer ({args.batch_points}x{width} @ {width}x{width}), fp32", layer_rate / 1e9, "GFLOP/s")
+    fig("field FLOPs per point (Linear layers), ours", flops3 / 1e6, "MFLOP")
+    fig("field FLOPs per point (Linear layers), per-frame baseline", flops4 / 1e6, "MFLOP")
     sdf3 = maybe_compile(sdf3, args)
     if args.compile:
         t0 = time.perf_counter()
         evaluate_field(sdf3, torch.rand(args.batch_points, 3, device=device) - 0.5, args.batch_points,
                        precision=args.precision, pad_last=True)
-        print(f"compile + first call: {time.perf_counter() - t0:.1f} s")
+        fig("torch.compile + first call", time.perf_counter() - t0, "s")
     else:
         evaluate_field(sdf3, torch.rand(4096, 3, device=device) - 0.5, 4096, precision=args.precision)  # warm-up
     extract(sdf3, 17, args)  # warm-up of the grid code paths
 
-    if args.compare_band_corners:
-        if args.sdf_checkpoint is None:
-            return compare_band_corners(sdf3, args, flops3, layer_rate)
-        for seed, fn, flops in checkpoint_fields(args, device):
-            print(f"\n--- {args.sdf_checkpoint}, shape {seed} ---")
-            compare_band_corners(fn, args, flops, layer_rate)
-        return None
-
     results = {}
     for res in args.resolutions:
-        print(f"\n=== resolution {res} (samples per axis; {res ** 3:,} grid points) ===")
+        at = f"[{res}^3]"
         v, f, st, t_hier = extract(sdf3, res, args)
         rate = st.points_evaluated / st.eval_seconds
-        print(f"hierarchical: {t_hier:.2f} s, {len(v):,} vertices, {len(f):,} faces; evaluated "
-              f"{st.points_evaluated:,} points = {100 * st.fraction_evaluated:.1f}% of grid, per level "
-              f"{st.level_points} at {st.level_resolutions}; MC {st.marching_cubes_seconds:.2f} s")
-        print(f"  field rate {rate / 1e3:.1f}k pts/s = {rate * flops3 / 1e9:.0f} GFLOP/s "
-              f"({100 * rate * flops3 / fp32_rate:.0f}% of fp32 big-matmul, "
-              f"{100 * rate * flops3 / layer_rate:.0f}% of MLP-shaped layer)")
+        fig(f"hierarchical extraction {at}", t_hier, "s",
+            f"{len(v):,} vertices, {len(f):,} faces; marching cubes {st.marching_cubes_seconds:.2f} s")
+        fig(f"hierarchical points evaluated {at}", 100 * st.fraction_evaluated, "% of the grid",
+            f"{st.points_evaluated:,}; per level {st.level_points} at {st.level_resolutions}")
+        fig(f"hierarchical field rate {at}", rate * flops3 / 1e9, "GFLOP/s",
+            f"{rate / 1e3:.1f}k points/s; {100 * rate * flops3 / fp32_rate:.0f}% of the fp32 square matmul, "
+            f"{100 * rate * flops3 / layer_rate:.0f}% of the MLP-shaped layer")
 
         # Dense: full run if small enough, else a timed subset extrapolated.
         if res <= args.dense_max:
             vd, fd, std, t_dense = extract(sdf3, res, args, method="dense")
             dense_note = "measured"
-            hd = hausdorff(v, vd) * (res - 1)
-            print(f"dense: {t_dense:.2f} s measured, {std.points_evaluated:,} points; hierarchical vs dense: "
-                  f"Hausdorff {hd:.3f} voxels, faces {len(f):,} vs {len(fd):,}")
+            fig(f"dense extraction {at}", t_dense, "s", f"measured, {std.points_evaluated:,} points")
+            fig(f"hierarchical vs dense, mesh Hausdorff {at}", hausdorff(v, vd) * (res - 1), "voxels",
+                f"faces {len(f):,} vs {len(fd):,}")
         else:
             pts = grid_points(res, device=device)
             pick = torch.randperm(pts.shape[0], generator=gen)[: args.sample_points].sort().values.to(device)
@@ -316,9 +260,10 @@ def main():
             dense_rate = sub.shape[0] / (time.perf_counter() - t0)
             t_dense = res**3 / dense_rate + st.marching_cubes_seconds
             dense_note = f"ESTIMATED from {sub.shape[0]:,} timed points"
-            print(f"dense: {t_dense:.1f} s {dense_note} ({dense_rate / 1e3:.1f}k pts/s) + measured MC time")
+            fig(f"dense extraction {at}", t_dense, "s",
+                f"{dense_note} ({dense_rate / 1e3:.1f}k points/s) + the measured marching-cubes time")
         speedup = t_dense / t_hier
-        print(f"hierarchical vs dense: {speedup:.1f}x faster, {100 * st.fraction_evaluated:.1f}% of points")
+        fig(f"hierarchical speed-up over dense {at}", speedup, "x", dense_note)
 
         # Ours (one extraction + LBS per frame) vs per-frame baseline, for each T.
         if res <= args.baseline_max:
@@ -329,7 +274,7 @@ def main():
                 frame_times.append(tb)
             per_frame = float(np.mean(frame_times))
             base_note = f"{len(frame_times)} measured frame(s)"
-            print(f"per-frame baseline: {per_frame:.2f} s per frame (mean of {base_note})")
+            fig(f"per-frame baseline, one frame {at}", per_frame, "s", f"mean of {base_note}")
         else:
             # Same surface, same extraction: points evaluated as for ours, at the 4D field's timed rate.
             sub = torch.rand(args.sample_points, 3, generator=gen).to(device) - 0.5
@@ -342,36 +287,38 @@ def main():
             rate4 = sub.shape[0] / (time.perf_counter() - t0)
             per_frame = st.points_evaluated / rate4 + (t_hier - st.eval_seconds) + st.marching_cubes_seconds
             base_note = f"per-frame time ESTIMATED from {sub.shape[0]:,} timed points"
-            print(f"per-frame baseline: {per_frame:.2f} s per frame ({base_note}, {rate4 / 1e3:.1f}k pts/s, "
-                  f"{st.points_evaluated:,} points per frame)")
+            fig(f"per-frame baseline, one frame {at}", per_frame, "s",
+                f"{base_note}, {rate4 / 1e3:.1f}k points/s, {st.points_evaluated:,} points per frame")
         rows = {}
         for frames in args.frames:
             t_skin, _ = skin_time(v, args, frames, gen)
             ours = t_hier + t_skin
             base = per_frame * frames
             rows[frames] = (ours, base)
-            print(f"T={frames}: ours {ours:.2f} s (extraction {t_hier:.2f} + LBS {t_skin * 1e3:.1f} ms, K={args.parts}),"
-                  f" baseline {base:.1f} s (ESTIMATED: {base_note} x {frames}) -> {base / ours:.1f}x")
+            fig(f"ours, T={frames} {at}", ours, "s",
+                f"extraction {t_hier:.2f} s + LBS {t_skin * 1e3:.1f} ms, K={args.parts}")
+            fig(f"per-frame baseline, T={frames} {at}", base, "s", f"ESTIMATED: {base_note} x {frames}")
+            fig(f"speed-up of ours over per-frame, T={frames} {at}", base / ours, "x")
         results[res] = dict(hier=t_hier, dense=t_dense, dense_note=dense_note, st=st, rate=rate, rows=rows,
                             mesh=(v, f), speedup=speedup)
 
     # Growth.
-    print("\n=== growth ===")
     res_sorted = sorted(results)
     for a, b in zip(res_sorted, res_sorted[1:]):
         ra, rb = results[a], results[b]
-        print(f"{a} -> {b}: hierarchical time x{rb['hier'] / ra['hier']:.1f}, points "
-              f"x{rb['st'].points_evaluated / ra['st'].points_evaluated:.1f} (dense grid x{(b / a) ** 3:.1f}); "
-              f"dense time x{rb['dense'] / ra['dense']:.1f}")
+        fig(f"growth {a} -> {b}, hierarchical time", rb["hier"] / ra["hier"], "x",
+            f"points x{rb['st'].points_evaluated / ra['st'].points_evaluated:.1f}, dense grid x{(b / a) ** 3:.1f}, "
+            f"dense time x{rb['dense'] / ra['dense']:.1f}")
     frames_sorted = sorted(args.frames)
     for res in res_sorted:
         rows = results[res]["rows"]
         for a, b in zip(frames_sorted, frames_sorted[1:]):
-            print(f"res {res}, T {a} -> {b}: ours x{rows[b][0] / rows[a][0]:.2f}, baseline x{rows[b][1] / rows[a][1]:.1f}")
+            fig(f"growth T {a} -> {b}, ours [{res}^3]", rows[b][0] / rows[a][0], "x",
+                f"baseline x{rows[b][1] / rows[a][1]:.1f}")
 
     # bf16 vs fp32 on the largest resolution.
     res = args.precision_res if args.precision_res in results else res_sorted[0]
-    print(f"\n=== precision at {res} ===")
+    at = f"[{res}^3]"
     v32, f32 = results[res]["mesh"]
     other = "bf16" if args.precision == "fp32" else "fp32"
     vlo, flo, stlo, tlo = extract(sdf3, res, args, precision=other)
@@ -383,27 +330,30 @@ def main():
     ra = evaluate_field(raw3, probe, args.batch_points, precision=args.precision)
     rb = evaluate_field(raw3, probe, args.batch_points, precision=other)
     rerr = (ra - rb).abs()
-    print(f"bare network output: |{other} - {args.precision}| mean {rerr.mean():.2e} max {rerr.max():.2e}; output mean "
-          f"{ra.mean():.2e} std {ra.std():.2e} (relative to |output|: {(rerr / ra.abs().clamp(min=1e-12)).mean():.1e}); "
-          f"the benchmark field multiplies (output - mean) by {scale3:.1f}, which amplifies this error")
+    fig(f"bare network output, |{other} - {args.precision}| mean {at}", float(rerr.mean()), "",
+        f"max {rerr.max():.2e}; output mean {ra.mean():.2e} std {ra.std():.2e}; relative to |output| "
+        f"{(rerr / ra.abs().clamp(min=1e-12)).mean():.1e}; the benchmark field multiplies (output - mean) by "
+        f"{scale3:.1f}, which amplifies this error", digits=3)
     h = 1.0 / (res - 1)
-    print(f"{other}: hierarchical {tlo:.2f} s vs {args.precision} {results[res]['hier']:.2f} s "
-          f"({results[res]['hier'] / tlo:.1f}x), field rate {stlo.points_evaluated / stlo.eval_seconds / 1e3:.1f}k pts/s")
-    print(f"{other} vs {args.precision}: SDF |err| mean {err.mean():.2e} max {err.max():.2e} "
-          f"(voxel {h:.2e}); mesh Hausdorff {hausdorff(v32, vlo) / h:.2f} voxels, faces {len(f32):,} vs {len(flo):,}")
+    fig(f"hierarchical extraction in {other} {at}", tlo, "s",
+        f"{results[res]['hier'] / tlo:.1f}x the {args.precision} time; field rate "
+        f"{stlo.points_evaluated / stlo.eval_seconds / 1e3:.1f}k points/s")
+    fig(f"{other} vs {args.precision}, SDF |error| mean {at}", float(err.mean()), "",
+        f"max {err.max():.2e}, voxel {h:.2e}", digits=3)
+    fig(f"{other} vs {args.precision}, mesh Hausdorff {at}", hausdorff(v32, vlo) / h, "voxels",
+        f"faces {len(f32):,} vs {len(flo):,}")
 
     # Targets.
-    print("\n=== targets ===")
     top = res_sorted[-1]
     r = results[top]
     t16 = 16 if 16 in r["rows"] else frames_sorted[0]
     ratio = r["rows"][t16][1] / r["rows"][t16][0]
-    print(f"ours >= 12x faster than per-frame at T={t16}, res {top}: {ratio:.1f}x -> {verdict(ratio >= 12)}")
+    fig(f"target: ours >= 12x per-frame at T={t16} [{top}^3]", ratio, "x", verdict(ratio >= 12))
     frac = r["st"].fraction_evaluated
-    print(f"hierarchical >= 8x faster than dense at {top} with <= 10% points: {r['speedup']:.1f}x, "
-          f"{100 * frac:.1f}% ({r['dense_note']}) -> {verdict(r['speedup'] >= 8 and frac <= 0.10)}")
+    fig(f"target: hierarchical >= 8x dense with <= 10% of the points [{top}^3]", r["speedup"], "x",
+        f"{100 * frac:.1f}% of the points ({r['dense_note']}) -> {verdict(r['speedup'] >= 8 and frac <= 0.10)}")
     eff = r["rate"] * flops3 / fp32_rate
-    print(f"field evaluation >= 60% of fp32 matmul rate: {100 * eff:.0f}% -> {verdict(eff >= 0.6)}")
+    fig(f"target: field evaluation >= 60% of the fp32 matmul rate [{top}^3]", 100 * eff, "%", verdict(eff >= 0.6))
 
 
 if __name__ == "__main__":
