@@ -25,8 +25,9 @@ Completion (Table 2; Occupancy Flow / CaDeX protocol), per frame and averaged ov
       their nearest ground-truth surface points at frame 0 (:func:`correspondence_error`).
 
 Distances in the generation metrics have two exact backends (``backend=``): ``kdtree`` (the CPU default) prepares
-every frame's cloud once, as kd-ordered leaves with boxes, and computes each frame pair with pruned dense blocks
-(`fourd.ops.chamfer`, compiled with numba, pairs in parallel); ``matmul`` (the CUDA default, and the reference)
+every frame's cloud once, as kd-ordered groups and leaves with boxes, and computes each frame pair with pruned dense
+blocks (`fourd.ops.chamfer`, compiled with numba, pairs on ``torch.get_num_threads()`` threads, the run's
+``hardware.threads``); ``matmul`` (the CUDA default, and the reference)
 forms the distances as an augmented matrix product (``|x|^2 + |y|^2 - 2 x.y`` as one batched matmul, after moving
 each frame pair to a common origin so that float32 keeps its precision) in tiles bounded by ``max_elements``.
 
