@@ -121,14 +121,29 @@ def test_hierarchical_equals_dense_random_mlp(seed, resolution, band_corner):
 
 
 def test_farthest_corner_refines_fewer_cells():
-    """The Lipschitz test at the farthest corner evaluates strictly fewer points than at the nearest, same mesh."""
+    """The Lipschitz test at the farthest corner (the default) evaluates strictly fewer points than at the nearest,
+    same mesh."""
     fn = make_plate(2.0 / 64)
-    _, fn_near, s_near = extract_mesh(fn, 65, coarse_resolution=9, return_stats=True)
-    _, fn_far, s_far = extract_mesh(fn, 65, coarse_resolution=9, return_stats=True, band_corner="farthest")
+    _, fn_near, s_near = extract_mesh(fn, 65, coarse_resolution=9, return_stats=True, band_corner="nearest")
+    _, fn_far, s_far = extract_mesh(fn, 65, coarse_resolution=9, return_stats=True)  # the default
     np.testing.assert_array_equal(fn_far, fn_near)
     assert s_far.points_evaluated < 0.9 * s_near.points_evaluated
     with pytest.raises(ValueError, match="band_corner must be one of"):
         extract_mesh(fn, 9, band_corner="middle")
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_farthest_corner_cells_are_a_subset_of_nearest(seed):
+    """At every level the farthest-corner test refines a subset of the nearest-corner cells (a corner's |f| at most
+    the band implies the smallest one is), so it never evaluates more points, and within the band both give the
+    dense mesh."""
+    fn = make_mlp(seed)
+    kw = dict(coarse_resolution=9, batch_points=4096, band=2.0, return_stats=True)
+    vn, fn_, sn = extract_mesh(fn, 49, band_corner="nearest", **kw)
+    vf, ff, sf = extract_mesh(fn, 49, band_corner="farthest", **kw)
+    assert all(f <= n for f, n in zip(sf.level_points, sn.level_points)) and sf.points_evaluated < sn.points_evaluated
+    np.testing.assert_array_equal(ff, fn_)
+    np.testing.assert_array_equal(vf, vn)
 
 
 def test_steep_field_needs_larger_band():

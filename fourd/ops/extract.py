@@ -6,12 +6,13 @@ Grid convention, used by both methods: ``resolution`` is the number of grid *sam
 
 The hierarchical method evaluates a coarse grid, then, level by level (halving the spacing each time), only the
 points of cells the surface may cross: a cell is refined if its corner values change sign or if ``|sdf - level|``
-at its corners is at most ``band`` times the cell diagonal, at the corner nearest the level (``band_corner=
-"nearest"``, the most cautious) or at the farthest one (``"farthest"``). ``band`` is a Lipschitz bound of the field:
-if ``|f(c) - level| > L * diagonal`` at any one corner ``c``, no point of the cell is within reach of the level, so
-for a field with Lipschitz constant ``L <= band`` both rules give the dense mesh and ``"farthest"`` refines fewer
-cells (for an exact distance, ``band >= 1``; a learned SDF whose gradient norm exceeds 1 needs more). Points that are never evaluated take the trilinear upsampling of the
-coarser level, which keeps the sign of the coarse cell they lie in, so marching cubes sees exactly the dense
+at its corners is at most ``band`` times the cell diagonal, at the corner farthest from the level (``band_corner=
+"farthest"``, the default) or at the nearest one (``"nearest"``, more cautious where the field is steeper than
+``band``). ``band`` is a Lipschitz bound of the field: if ``|f(c) - level| > L * diagonal`` at any one corner ``c``,
+no point of the cell is within reach of the level, so for a field with Lipschitz constant ``L <= band`` both rules
+give the dense mesh and ``"farthest"`` refines fewer cells (for an exact distance, ``band >= 1``; a learned SDF whose
+gradient norm exceeds 1 needs more; ``benchmarks/bench_extract.py`` measures a checkpoint's). Points that are never
+evaluated take the trilinear upsampling of the coarser level, which keeps the sign of the coarse cell they lie in, so marching cubes sees exactly the dense
 values wherever the surface is and the same sign elsewhere: at the same resolution the two methods give the same
 mesh. When ``resolution - 1`` is not a multiple of the level stride the hierarchy runs on a grid padded past
 ``hi`` by less than one coarse cell (those few points lie just outside the bounds) and the finest level is cropped.
@@ -207,7 +208,7 @@ def _dense_grid(sdf_fn, resolution, lo_t, h_t, batch_points, precision, pad_last
 BAND_CORNERS = ("nearest", "farthest")
 
 
-def _cell_active(grid: torch.Tensor, level: float, threshold: float, band_corner: str = "nearest") -> torch.Tensor:
+def _cell_active(grid: torch.Tensor, level: float, threshold: float, band_corner: str) -> torch.Tensor:
     """(n+1)^3 point values -> (n)^3 bool: corner sign change, or |value - level| <= threshold at the corner nearest
     the level (``band_corner="nearest"``) or at the farthest corner (``"farthest"``)."""
     n = grid.shape[0] - 1
@@ -243,7 +244,7 @@ def _upsample(grid: torch.Tensor) -> torch.Tensor:
 
 def _hierarchical_grid(
     sdf_fn, resolution, lo_t, h_t, batch_points, precision, pad_last, level, coarse_resolution, band, stats,
-    band_corner="nearest",
+    band_corner,
 ) -> torch.Tensor:
     device = lo_t.device
     cells = resolution - 1
@@ -312,7 +313,7 @@ def extract_mesh(
     level: float = 0.0,
     coarse_resolution: int = 33,
     band: float = 1.5,
-    band_corner: str = "nearest",
+    band_corner: str = "farthest",
     precision: str = "fp32",
     pad_last: bool = False,
     device: torch.device | str | None = None,
@@ -329,11 +330,12 @@ def extract_mesh(
         level: iso-value.
         coarse_resolution: about how many samples per axis the coarsest hierarchical level has (>= 2); the number
             of levels is ``round(log2((resolution - 1) / (coarse_resolution - 1)))``.
-        band: refinement safety factor: refine cells whose smallest corner ``|sdf - level|`` is at most ``band``
-            cell diagonals (cells with a corner sign change always are). ``>= 1`` suffices for a true distance;
-            raise it for fields steeper than a distance.
-        band_corner: ``"nearest"`` (the test above at the corner nearest the level; the default) or ``"farthest"``
-            (at the farthest corner: fewer cells, the same mesh while the field's Lipschitz constant is <= band).
+        band: refinement safety factor, a Lipschitz bound of the field: refine cells whose ``|sdf - level|`` at the
+            ``band_corner`` corner is at most ``band`` cell diagonals (cells with a corner sign change always are).
+            ``>= 1`` suffices for a true distance; raise it for fields steeper than a distance.
+        band_corner: ``"farthest"`` (the default: the test at the corner farthest from the level, the fewest cells;
+            the dense mesh while the field's Lipschitz constant is <= band) or ``"nearest"`` (at the corner nearest
+            the level: more cells, a margin for fields steeper than ``band``).
         precision: ``"fp32"``, ``"bf16"`` or ``"fp16"`` (CUDA only) autocast for the field evaluation.
         pad_last: pad the last chunk so ``sdf_fn`` sees one shape (for ``torch.compile`` / CUDA graphs).
         device: where points are made; default: the device of ``sdf_fn``'s parameters, else CPU.
