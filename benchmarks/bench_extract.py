@@ -11,7 +11,9 @@ this extracts the mesh with both tests at each resolution and prints:
 * the field's evaluation time against its fp32 floor: FLOPs of the SDF MLP per point (its Linear layers) x the
   points evaluated / the measured fp32 matmul rate (a 4096^2 ``torch.mm``, and an MLP-shaped layer);
 * the field's measured Lipschitz constant near the surface (finite differences of one voxel at the extracted
-  vertices), against ``band``: the farthest-corner test is safe while it stays below.
+  vertices), against ``band``: the farthest-corner test is safe while it stays below;
+* once per run, the costliest ops of a field evaluation (torch.profiler self time): what stands between the
+  evaluation and its matmul floor.
 
 Fields: paper-size random weights (`fourd.nn.shape.SDFNet` defaults; a radius-0.3 sphere plus the scaled network,
 so that there is a surface), or a trained SDF checkpoint (``--sdf-checkpoint``: a ``.ckpt`` or a run folder) whose
@@ -37,7 +39,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _timing import figure, machine  # noqa: E402  (benchmarks/ is the script folder)
 
-from fourd.ops.extract import BAND_CORNERS, extract_mesh  # noqa: E402
+from fourd.ops.extract import BAND_CORNERS, evaluate_field, extract_mesh  # noqa: E402
 
 
 def linear_flops(module: torch.nn.Module) -> int:
@@ -175,6 +177,25 @@ def lipschitz_near_surface(fn, vertices: np.ndarray, step: float, device, count:
     return float(ratio.max()), float(torch.quantile(ratio.double(), 0.999))
 
 
+def field_breakdown(name, fn, args, top: int = 6) -> None:
+    """One figure per op among the ``top`` costliest of a field evaluation (self time, torch.profiler): what stands
+    between the evaluation and its matmul floor (activations, concatenations, plane sampling)."""
+    from torch.profiler import ProfilerActivity, profile
+
+    cuda = torch.device(args.device).type == "cuda"
+    p = torch.rand(2 * args.batch_points, 3, device=args.device) - 0.5
+    evaluate_field(fn, p[: args.batch_points], args.batch_points)  # warm-up
+    with profile(activities=[ProfilerActivity.CUDA if cuda else ProfilerActivity.CPU]) as prof:
+        evaluate_field(fn, p, args.batch_points)
+        sync(args.device)
+    key = "self_device_time_total" if cuda else "self_cpu_time_total"
+    rows = sorted(((e.key, getattr(e, key, 0.0)) for e in prof.key_averages()), key=lambda r: -r[1])
+    total = sum(t for _, t in rows) or 1.0
+    for op, t in rows[:top]:
+        figure(f"field time by op, {op} [{name}, {len(p):,} points in batches of {args.batch_points:,}]",
+               100 * t / total, "%", f"{t / 1e3:.0f} ms of {total / 1e3:.0f} ms self time", device=args.device)
+
+
 def extract(fn, res, args, corner, method="hierarchical"):
     sync(args.device)
     t0 = time.perf_counter()
@@ -248,9 +269,9 @@ def main() -> int:
            device=args.device)
     figure(f"fp32 MLP-layer rate ({args.batch_points} x {width} @ {width} x {width})", layer / 1e9, "GFLOP/s",
            device=args.device)
-    for _, fn, _, _ in fields:  # warm-up of the field and the grid code
-        extract(fn, 17, args, "nearest")
-        break
+    extract(fields[0][1], 17, args, "nearest")  # warm-up of the field and the grid code
+    for name, fn, _, _ in fields[:1]:
+        field_breakdown(name, fn, args)
     same = [check_shape(name, fn, flops, res, args, peak, layer)
             for res in args.resolutions for name, fn, flops, _ in fields]
     figure("farthest-corner test gives the nearest-corner mesh", f"{sum(same)} of {len(same)} extractions",
