@@ -15,11 +15,12 @@ distance of two sequences is the mean over the T frames of the per-frame Chamfer
 Before the distances are taken both sets are normalised by :func:`normalize_sequences`, by default the paper's
 per-sample standardisation ("each sample is standardized with its mean and standard deviation").
 
-Distances have two exact backends (``backend=``): ``kdtree`` (the CPU default) prepares every frame's cloud once, as
-kd-ordered leaves with boxes, and computes each frame pair with pruned dense blocks (`fourd.ops.chamfer`, compiled
-with numba, pairs in parallel); ``matmul`` (the CUDA default, and the reference) forms the distances as an augmented
-matrix product (``|x|^2 + |y|^2 - 2 x.y`` as one batched matmul, after moving each frame pair to a common origin so
-that float32 keeps its precision) in tiles bounded by ``max_elements``.
+Distances have two exact backends (``backend=``): ``kdtree`` (the CPU default) prepares
+every frame's cloud once, as kd-ordered groups and leaves with boxes, and computes each frame pair with pruned dense
+blocks (`fourd.ops.chamfer`, compiled with numba, pairs on ``torch.get_num_threads()`` threads, the run's
+``hardware.threads``); ``matmul`` (the CUDA default, and the reference)
+forms the distances as an augmented matrix product (``|x|^2 + |y|^2 - 2 x.y`` as one batched matmul, after moving
+each frame pair to a common origin so that float32 keeps its precision) in tiles bounded by ``max_elements``.
 
 Given the training sequences too, :func:`generation_metrics` adds the memorisation check
 (`fourd.eval.memorisation`). The completion metrics of Table 2 are `fourd.eval.reconstruction`; the tables,
@@ -139,17 +140,10 @@ def _numpy_clouds(t: torch.Tensor) -> np.ndarray:
 
 
 def _kd_pairs(x, y, ii, jj) -> np.ndarray:
-    """`fourd.ops.chamfer.chamfer_pairs` on as many numba threads as torch uses (``hardware.threads``)."""
-    import numba
-
+    """`fourd.ops.chamfer.chamfer_pairs` on as many threads as torch uses (``hardware.threads``)."""
     from fourd.ops.chamfer import chamfer_pairs
 
-    before = numba.get_num_threads()
-    numba.set_num_threads(max(1, min(numba.config.NUMBA_NUM_THREADS, torch.get_num_threads())))
-    try:
-        return chamfer_pairs(x, y, ii, jj)
-    finally:
-        numba.set_num_threads(before)
+    return chamfer_pairs(x, y, ii, jj, threads=torch.get_num_threads())
 
 
 def chamfer_distance(x, y, *, max_elements: Optional[int] = None, backend: str = "auto") -> torch.Tensor:
