@@ -1,32 +1,24 @@
 """Evaluate, generate, retarget, encode:  python evaluate.py command=<name> command.<option>=...
 
 Commands live in conf/command/<name>.yaml and fourd/pipeline/commands/<name>.py (a ``run(cfg, run_dir)``);
-each writes its results into the run folder outputs/<run_name>/<time>/.
+each writes its results into the run folder outputs/<run_name>/<time>/ (<time>_1, _2, ... when another run started
+in the same second). An error of the input is one line on stderr (exit 2: a setting, 1: a file or folder;
+fourd.pipeline.cli); HYDRA_FULL_ERROR=1 shows its traceback.
 """
 
 import logging
-import sys
 
 import hydra
 from omegaconf import DictConfig
 
-import fourd.config  # noqa: F401  (registers the config schemas)
-from fourd.checkpoints import CheckpointError
-from fourd.config import ConfigError
-from fourd.data.split import DatasetError
+import fourd.config  # noqa: F401  (registers the config schemas and the run-folder resolver)
+from fourd.pipeline.cli import run_entry
 from fourd.pipeline.commands import run_command
 
 
 @hydra.main(config_path="conf", config_name="evaluate", version_base="1.3")
 def main(cfg: DictConfig) -> None:
-    try:
-        result = run_command(cfg)
-    except (CheckpointError, FileNotFoundError) as exc:
-        print(f"error: {exc}", file=sys.stderr)  # one line that names the file or key; no traceback
-        sys.exit(1)
-    except (ConfigError, DatasetError) as exc:
-        print(f"configuration error: {exc}", file=sys.stderr)
-        sys.exit(2)
+    result = run_entry(run_command, cfg)
     logging.getLogger("evaluate").info("done: %s", result)
 
 

@@ -13,11 +13,21 @@ seed: 0
 output_dir: outputs
 run_name: evaluate-${command.name}
 
+# caps on what a file or a setting could make unbounded (fourd.config.LimitsConfig); a refusal names the key
+limits:
+  checkpoint_gib: 4.0      # a checkpoint unpacking to more is refused before it is read
+  resolution: 1024         # marching-cubes samples per axis
+  frames: 10000            # frames of a generated / retargeted / resampled sequence
+  points: 50000000         # points per frame or per shape a command draws or reads
+  sampler_steps: 100000    # diffusion sampler steps
+  latent_abs: 1.0e4        # largest |value| of a latent read from a file
+
+# run folders: <output_dir>/<run_name>/<time>, with _1, _2, ... when a run started in the same second has that one
 hydra:
   run:
-    dir: ${output_dir}/${run_name}/${now:%Y-%m-%d_%H-%M-%S}
+    dir: ${fourd.run_dir:${output_dir},${run_name}}
   sweep:
-    dir: ${output_dir}/multirun/${run_name}/${now:%Y-%m-%d_%H-%M-%S}
+    dir: ${fourd.run_dir:${output_dir}/multirun,${run_name}}
     subdir: ${hydra.job.num}
   job:
     chdir: false

@@ -7,19 +7,31 @@ stored configs are resolved when they are written). Both are checked *before* an
 crafted checkpoint naming ``builtins.open`` or ``os.system`` is refused with a `CheckpointError` that names the
 file and the target. Files are read with ``torch.load(weights_only=True)``, which unpickles no objects.
 
+Every other section of a stored config (``dataset``, ``task``, ...) gets the same checks, so a section a command
+reads is plain data; ``callbacks`` and ``logger`` (Lightning classes, never built from a file) get the interpolation
+check. Before anything is read, a file's unpacked size is checked against ``limits.checkpoint_gib``
+(:func:`set_checkpoint_limit`); before anything is allocated, the stored system is built on PyTorch's ``meta``
+device (no memory) and its weight names and shapes compared with the file's, so a stored width that does not match
+the weights is refused by name instead of allocating the network it describes.
+
 A project that adds a class that configs build registers it with :func:`allow_target`; a checkpoint cannot.
 """
 
 from __future__ import annotations
 
 import hashlib
+import os
+import stat
+import zipfile
 from pathlib import Path
 from typing import Any, Dict, Iterable, Optional
 
 import torch
 
+from fourd.config import ConfigError, InputError, LimitsConfig, check_network_sizes
+
 __all__ = ["ALLOWED_TARGETS", "CheckpointError", "allow_target", "check_targets", "instantiate", "read_checkpoint",
-           "checkpoint_file", "file_sha256"]
+           "checkpoint_file", "file_sha256", "set_checkpoint_limit", "unpacked_size", "weights_mismatch"]
 
 #: the classes a stored config may name: the project's own systems and networks, and the optimisers and
 #: learning-rate schedulers the configs use (the test suite checks every ``_target_`` under conf/ is here)
@@ -44,9 +56,24 @@ ALLOWED_TARGETS = {
 }
 
 
-class CheckpointError(ValueError):
+class CheckpointError(InputError):
     """A checkpoint (or a config read from a file) that fourd refuses: unreadable, foreign, unsafe or mismatched.
     The message names the file and what is wrong."""
+
+
+#: the unpacked size (bytes) above which a checkpoint is refused unread; `set_checkpoint_limit` sets it from the
+#: run config's ``limits.checkpoint_gib`` (train.py and evaluate.py do, before any checkpoint is read)
+_LIMIT = {"bytes": int(LimitsConfig().checkpoint_gib * 2**30)}
+
+#: sections of a stored run config that name Lightning classes and are never built from a file
+_NEVER_BUILT = ("callbacks", "logger")
+
+
+def set_checkpoint_limit(gib: float) -> None:
+    """Refuse checkpoints that unpack to more than ``gib`` GiB (``limits.checkpoint_gib``)."""
+    if isinstance(gib, bool) or not gib > 0:
+        raise ConfigError("limits.checkpoint_gib", gib, "must be > 0")
+    _LIMIT["bytes"] = int(float(gib) * 2**30)
 
 
 def allow_target(name: str) -> None:
@@ -113,12 +140,38 @@ def checkpoint_file(path, *, prefer: str = "best") -> Path:
         ckdir = p / "checkpoints" if (p / "checkpoints").is_dir() else p
         best = sorted(ckdir.glob("best-*.ckpt"))
         if prefer == "best" and len(best) > 1:
-            raise CheckpointError(f"{path}: {len(best)} best checkpoints ({', '.join(b.name for b in best)}); name the "
-                                  "file you mean")
+            shown = ", ".join(b.name for b in best[:3]) + (f", ... and {len(best) - 3} more" if len(best) > 3 else "")
+            raise CheckpointError(f"{path}: {len(best)} best checkpoints ({shown}); name the file you mean")
         p = best[0] if prefer == "best" and best else ckdir / "last.ckpt"
-    if not p.is_file():
-        raise FileNotFoundError(f"checkpoint {str(path)!r}: {p} does not exist")
+    regular_file(p, f"checkpoint {str(path)!r}: {p}")
     return p
+
+
+def regular_file(path, what: str) -> os.stat_result:
+    """``os.stat`` of ``path`` if it is a regular file (links followed); a missing one is `FileNotFoundError`, a
+    FIFO, device, socket or folder a `CheckpointError`, each starting with ``what``."""
+    try:
+        info = os.stat(path)
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{what} does not exist") from None
+    except OSError as exc:
+        raise CheckpointError(f"{what}: cannot read it ({exc.strerror or exc})") from None
+    if not stat.S_ISREG(info.st_mode):
+        from fourd.data.formats import file_kind
+
+        raise CheckpointError(f"{what} is {file_kind(info.st_mode)}, not a checkpoint file")
+    return info
+
+
+def unpacked_size(path, size: Optional[int] = None) -> int:
+    """Bytes a checkpoint unpacks to: the sum of its zip members' uncompressed sizes (torch's format), or the file
+    size for anything else. Reads the zip directory only."""
+    size = os.stat(path).st_size if size is None else size
+    try:
+        with zipfile.ZipFile(path) as zf:
+            return sum(info.file_size for info in zf.infolist())
+    except (zipfile.BadZipFile, OSError, ValueError):
+        return size
 
 
 def file_sha256(path) -> str:
@@ -131,14 +184,23 @@ def file_sha256(path) -> str:
 
 
 def read_checkpoint(path, *, map_location="cpu", expected_target: Optional[str] = None) -> Dict[str, Any]:
-    """Read a fourd checkpoint file safely and check it: a dict with ``state_dict`` (tensors) and ``fourd_config``
-    whose model config (the part that is ever built) names only allowed targets; ``expected_target``: the class its ``model._target_`` must name.
-    Anything else is a one-line `CheckpointError` naming the file."""
+    """Read a fourd checkpoint file safely and check it: a regular file that unpacks to at most
+    ``limits.checkpoint_gib``; a dict with ``state_dict`` (tensors) and ``fourd_config``, every section of which
+    names only allowed targets and holds no interpolation; network sizes that are positive integers; weights whose
+    names and shapes are those of the system its config builds (built first on the ``meta`` device, allocating
+    nothing). ``expected_target``: the class its ``model._target_`` must name. Anything else is a one-line
+    `CheckpointError` naming the file."""
     path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"{path}: no such checkpoint file")
-    if path.stat().st_size == 0:
+    try:
+        info = regular_file(path, str(path))
+    except FileNotFoundError:
+        raise CheckpointError(f"{path}: no such checkpoint file") from None
+    if info.st_size == 0:
         raise CheckpointError(f"{path}: empty file, not a checkpoint")
+    size = unpacked_size(path, info.st_size)
+    if size > _LIMIT["bytes"]:
+        raise CheckpointError(f"{path}: unpacks to {size / 2**30:.2f} GiB, more than limits.checkpoint_gib="
+                              f"{_LIMIT['bytes'] / 2**30:g}; refusing to read it (raise the limit if it is yours)")
     try:
         ckpt = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as exc:  # noqa: BLE001 - torch raises many types for a bad or truncated file
@@ -149,13 +211,77 @@ def read_checkpoint(path, *, map_location="cpu", expected_target: Optional[str] 
     state = ckpt.get("state_dict")
     if not isinstance(state, dict) or not state or not all(torch.is_tensor(v) for v in state.values()):
         raise CheckpointError(f"{path}: holds no weights ('state_dict' missing, empty or not tensors)")
-    model = ckpt["fourd_config"].get("model")
+    config = ckpt["fourd_config"]
+    model = config.get("model")
     if not isinstance(model, dict) or "_target_" not in model:
         raise CheckpointError(f"{path}: its fourd_config has no model._target_")
-    check_targets(model, f"{path} (model)")  # the only part of the run config fourd ever builds
-    for key, section in (ckpt.get("stage1") or {}).items():
+    check_targets(model, f"{path} (model)")
+    for key, section in config.items():  # every other section a command may read is plain data too
+        if key == "model":
+            continue
+        if key in _NEVER_BUILT:
+            _check_plain_strings(section, f"{path} ({key})")
+        else:
+            check_targets(section, f"{path} ({key})")
+    stage1 = ckpt.get("stage1")
+    if stage1 is not None and not isinstance(stage1, dict):
+        raise CheckpointError(f"{path}: its stage1 section is a {type(stage1).__name__}, not a mapping")
+    for key, section in (stage1 or {}).items():
         check_targets(section.get("config") if isinstance(section, dict) else section, f"{path} (stage1.{key})")
     if expected_target is not None and model["_target_"] != expected_target:
         raise CheckpointError(f"{path}: holds a {model['_target_'].rsplit('.', 1)[-1]}, expected a "
                               f"{expected_target.rsplit('.', 1)[-1]}")
+    try:
+        check_network_sizes(model)
+        for key, section in (stage1 or {}).items():
+            if isinstance(section, dict):
+                check_network_sizes(section.get("config"), f"stage1.{key}.config")
+    except ConfigError as exc:
+        raise CheckpointError(f"{path}: {exc}") from None
+    check_build(ckpt, str(path))
     return ckpt
+
+
+def _check_plain_strings(node: Any, source: str) -> None:
+    for where, target in _walk(node, ""):
+        if isinstance(target, tuple):
+            raise CheckpointError(f"{source}: {where} holds an interpolation {target[1]!r}; stored configs must be "
+                                  "plain values")
+
+
+def weights_mismatch(mine: Dict[str, tuple], theirs: Dict[str, tuple]) -> Optional[str]:
+    """None when two ``{name: shape}`` maps agree, else a short account naming the first differing weight."""
+    if mine == theirs:
+        return None
+    extra, lacking = sorted(set(theirs) - set(mine)), sorted(set(mine) - set(theirs))
+    shape = sorted(k for k in set(mine) & set(theirs) if mine[k] != theirs[k])
+    detail = (f"unexpected {extra[0]!r}" if extra else f"missing {lacking[0]!r}" if lacking else
+              f"{shape[0]!r} is {theirs[shape[0]]} in the file, {mine[shape[0]]} in the config")
+    return f"{detail}; {len(extra)} unexpected, {len(lacking)} missing, {len(shape)} of other shapes"
+
+
+def check_build(ckpt: Dict[str, Any], source: str) -> None:
+    """Build the system a checked checkpoint's config describes on the ``meta`` device (no memory is allocated)
+    and compare its weight names and shapes with the file's ``state_dict``: a `CheckpointError` naming the first
+    difference, or the error its config raised while building."""
+    from hydra.utils import get_class
+
+    model = ckpt["fourd_config"]["model"]
+    try:
+        with torch.device("meta"):
+            objects = get_class(model["_target_"]).checkpoint_objects(ckpt, source)
+            module = instantiate(model, f"{source} (model)", **objects)
+    except CheckpointError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - whatever a stored config makes a constructor raise is the file's fault
+        cause = exc
+        while cause.__cause__ is not None:
+            cause = cause.__cause__
+        text = str(cause).strip().splitlines()[0] if str(cause).strip() else ""
+        raise CheckpointError(f"{source}: its model config does not build ({type(cause).__name__}: {text[:300]})") \
+            from None
+    mine = {k: tuple(v.shape) for k, v in module.state_dict().items()}
+    theirs = {k: tuple(v.shape) for k, v in ckpt["state_dict"].items()}
+    problem = weights_mismatch(mine, theirs)
+    if problem is not None:
+        raise CheckpointError(f"{source}: its weights do not fit the network its config builds ({problem})")

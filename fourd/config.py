@@ -15,7 +15,12 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
 
-class ConfigError(ValueError):
+class InputError(ValueError):
+    """An input fourd refuses (a setting, a file, a folder): the entry points print its message, which names the key
+    or the file and what is wrong, as one line and exit non-zero, without a traceback."""
+
+
+class ConfigError(InputError):
     """A config value is out of range; ``key`` is its dotted name (``dataset.preprocess.num_frames``)."""
 
     def __init__(self, key: str, value, problem: str):
@@ -33,6 +38,11 @@ def _check_min(key: str, value, low, *, optional: bool = False) -> None:
         return
     if value is None or isinstance(value, bool) or not value >= low:
         raise ConfigError(key, value, f"must be >= {low}")
+
+
+def _check_max(key: str, value, high) -> None:
+    if value is not None and not isinstance(value, bool) and value > high:
+        raise ConfigError(key, value, f"must be <= {high}")
 
 
 #: signed axis names for ``up_axis`` / ``forward_axis``
@@ -216,6 +226,10 @@ class TaskConfig:
     #: the noisy tracked surface points); supervision always uses the clean vertices and SDF samples
     input_key: str = "vertices"
 
+    def check(self, prefix: str = "task") -> None:
+        _check_choice(f"{prefix}.condition", self.condition, ("none", "pointcloud", "point_trajectories"))
+        _check_choice(f"{prefix}.input_key", self.input_key, ("vertices", "input_points"))
+
 
 @dataclass
 class HardwareConfig:
@@ -233,6 +247,10 @@ class HardwareConfig:
     #: 100) sends values below 1e-38 through the backward pass, each op on them ~100x slower: a quickstart SDF step on
     #: trained weights took 2-3x its time at initialisation. Flushing changes no value above 1e-38.
     flush_denormal: bool = True
+
+    def check(self, prefix: str = "hardware") -> None:
+        _check_min(f"{prefix}.threads", self.threads, 1, optional=True)
+        _check_min(f"{prefix}.num_nodes", self.num_nodes, 1)
 
 
 @dataclass
@@ -283,6 +301,20 @@ class TrainerConfig:
     enable_autolog_hparams: Any = None
     model_registry: Any = None
 
+    def check(self, prefix: str = "trainer") -> None:
+        """Raise `ConfigError` naming the first of fourd's keys out of range (Lightning checks the others)."""
+        if self.max_epochs is None or self.max_epochs < 1:
+            raise ConfigError(f"{prefix}.max_epochs", self.max_epochs, "must be >= 1 (a run without an epoch limit "
+                                                                       "never ends; trainer.max_steps stops earlier)")
+        if self.max_steps != -1:
+            _check_min(f"{prefix}.max_steps", self.max_steps, 1)
+        for key in ("val_every_n_epochs", "last_every_n_epochs", "log_every_n_steps", "accumulate_grad_batches"):
+            _check_min(f"{prefix}.{key}", getattr(self, key), 1)
+        _check_min(f"{prefix}.gradient_clip_val", self.gradient_clip_val, 0, optional=True)
+        if self.limit_train_batches is not None and not self.limit_train_batches > 0:
+            raise ConfigError(f"{prefix}.limit_train_batches", self.limit_train_batches, "must be > 0 (or null)")
+        _check_min(f"{prefix}.limit_val_batches", self.limit_val_batches, 0, optional=True)
+
 
 #: Trainer arguments set elsewhere: by hardware/, by logger/ and callbacks/, by fourd's own names in TrainerConfig
 TRAINER_ARGS_SET_ELSEWHERE = {
@@ -293,6 +325,85 @@ TRAINER_ARGS_SET_ELSEWHERE = {
 FOURD_TRAINER_KEYS = ("max_epochs", "max_steps", "val_every_n_epochs", "last_every_n_epochs", "log_every_n_steps",
                       "gradient_clip_val", "accumulate_grad_batches", "fast_dev_run", "limit_train_batches",
                       "limit_val_batches", "deterministic", "progress_bar")
+
+
+@dataclass
+class LimitsConfig:
+    """``limits.*``: caps on what a file or a setting could otherwise make unbounded (memory, time). Each is checked
+    before anything is read, built or allocated, and a refusal names its key; raise a cap to go beyond it."""
+
+    #: a checkpoint whose stored members unpack to more than this many GiB is refused before it is read (the
+    #: paper-sized stage-2 checkpoint, stage 1 embedded and optimiser states included, is well under 1 GiB)
+    checkpoint_gib: float = 4.0
+    #: marching-cubes grid samples per axis of any extraction (command.resolution)
+    resolution: int = 1024
+    #: frames of a generated, retargeted or resampled sequence (command.num_frames, command.motion_frames)
+    frames: int = 10_000
+    #: points per frame or per shape that a command draws or reads (command.num_points, condition_points,
+    #: motion_points, num_surface_points, batch_points)
+    points: int = 50_000_000
+    #: diffusion sampler steps (model.sampler.steps, command.sampler.steps)
+    sampler_steps: int = 100_000
+    #: largest |value| of a latent read from a file (a retarget motion latent)
+    latent_abs: float = 1.0e4
+
+    def check(self, prefix: str = "limits") -> None:
+        for key in ("checkpoint_gib", "resolution", "frames", "points", "sampler_steps", "latent_abs"):
+            value = getattr(self, key)
+            if isinstance(value, bool) or not value > 0:
+                raise ConfigError(f"{prefix}.{key}", value, "must be > 0")
+
+
+def check_size(key: str, value, limit: int, limit_key: str, *, low: int = 1, optional: bool = False) -> None:
+    """`ConfigError` unless ``value`` is an integer in [low, limit] (None passes with ``optional``); ``limit_key``
+    names the cap (``limits.frames``)."""
+    if value is None and optional:
+        return
+    if isinstance(value, bool) or not isinstance(value, int) or value < low:
+        raise ConfigError(key, value, f"must be an integer >= {low}")
+    if value > limit:
+        raise ConfigError(key, value, f"must be <= {limit} ({limit_key}; raise it to go beyond)")
+
+
+def check_run_name(run_name, key: str = "run_name") -> None:
+    """``run_name`` must name a folder inside ``output_dir``: relative, without ``..``."""
+    from pathlib import PurePath
+
+    name = "" if run_name is None else str(run_name)
+    parts = PurePath(name).parts
+    if not name.strip() or PurePath(name).is_absolute() or ".." in parts or name.startswith("~"):
+        raise ConfigError(key, run_name, "must be a relative folder name inside output_dir (no '..', not absolute)")
+
+
+#: keys of a model config (at any depth) that size a network: each must be an integer >= 1 (a list of them: each)
+NETWORK_SIZE_KEYS = (
+    "latent_dim", "num_parts", "plane_channels", "plane_resolution", "encoder_hidden", "encoder_blocks",
+    "decoder_layers", "decoder_hidden", "unet_base_channels", "ae_channels", "classifier_hidden", "motion_hidden",
+    "motion_frames", "gru_layers", "keyframes", "width", "depth", "heads", "shape_tokens", "out_dim", "num_tokens",
+    "hidden",
+)
+
+
+def check_network_sizes(model, prefix: str = "model") -> None:
+    """`ConfigError` naming the first `NETWORK_SIZE_KEYS` entry of ``model`` (plain dicts and lists, any depth) that
+    is not a positive integer: a zero-width latent or layer builds, and trains nothing."""
+    def walk(node, where):
+        if isinstance(node, dict):
+            for key, value in node.items():
+                here = f"{where}.{key}"
+                if key in NETWORK_SIZE_KEYS and value is not None:
+                    values = value if isinstance(value, (list, tuple)) else [value]
+                    for v in values:
+                        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                            raise ConfigError(here, value, "must be a positive integer (a network width, depth or "
+                                                           "count)")
+                elif isinstance(value, (dict, list, tuple)):
+                    walk(value, here)
+        elif isinstance(node, (list, tuple)):
+            for i, value in enumerate(node):
+                walk(value, f"{where}[{i}]")
+
+    walk(model, prefix)
 
 
 @dataclass
@@ -331,6 +442,7 @@ class TrainConfig:
     experiment: Optional[str] = None
     debug: Optional[str] = None
     hparams_search: Optional[str] = None
+    limits: LimitsConfig = field(default_factory=LimitsConfig)
 
 
 @dataclass
@@ -344,6 +456,100 @@ class EvaluateConfig:
     run_name: str = "evaluate"
     output_dir: str = "outputs"
     experiment: Optional[str] = None
+    limits: LimitsConfig = field(default_factory=LimitsConfig)
+
+
+def _section(cfg, key: str, schema):
+    """``cfg.<key>`` as its dataclass (a DictConfig node of that schema, or plain values)."""
+    from omegaconf import OmegaConf
+
+    node = cfg.get(key) if hasattr(cfg, "get") else getattr(cfg, key)
+    if isinstance(node, schema):
+        return node
+    if OmegaConf.is_config(node):  # resolve interpolations while the node is attached to its root
+        node = OmegaConf.to_container(node, resolve=True)
+    return OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(schema), node or {}))
+
+
+def check_train_config(cfg) -> None:
+    """Every range check of a train.py config that needs nothing but the config (run before anything is read, built
+    or written): trainer, hardware, task, limits, run_name, dataset and the model's network sizes."""
+    from omegaconf import OmegaConf
+
+    _section(cfg, "trainer", TrainerConfig).check()
+    _section(cfg, "hardware", HardwareConfig).check()
+    _section(cfg, "task", TaskConfig).check()
+    _section(cfg, "limits", LimitsConfig).check()
+    check_run_name(cfg.run_name)
+    _section(cfg, "dataset", DatasetConfig).check()
+    model = OmegaConf.to_container(cfg.model, resolve=True) if OmegaConf.is_config(cfg.model) else cfg.model
+    check_network_sizes(model)
+
+
+def check_evaluate_config(cfg) -> None:
+    """The range checks of an evaluate.py config that need nothing but the config: hardware, limits, run_name."""
+    _section(cfg, "hardware", HardwareConfig).check()
+    _section(cfg, "limits", LimitsConfig).check()
+    check_run_name(cfg.run_name)
+
+
+# ------------------------------------------------------------------------------------------------ run folders
+#: run folders this process claimed, by (output_dir, run_name, pattern), and every folder it created doing so
+_CLAIMED: Dict[tuple, str] = {}
+CREATED_FOLDERS: List[str] = []
+
+
+def claim_run_dir(output_dir, run_name, pattern: str = "%Y-%m-%d_%H-%M-%S", *, create: bool = True) -> str:
+    """``<output_dir>/<run_name>/<time>``, made unique: when that folder exists (another run started in the same
+    second) ``<time>_1``, ``<time>_2``, ... With ``create`` the folder is made here, atomically (``os.mkdir``), so
+    two processes never get the same one; the same arguments return the same folder for the rest of the process
+    (Hydra reads its run folder more than once). ``run_name`` must stay inside ``output_dir`` (`check_run_name`)."""
+    import os
+    import time
+    from pathlib import Path
+
+    check_run_name(run_name)
+    key = (str(output_dir), str(run_name), pattern, create)
+    if key in _CLAIMED:
+        return _CLAIMED[key]
+    parent = Path(str(output_dir)) / str(run_name)
+    stamp = time.strftime(pattern)
+    if create:
+        missing = [p for p in [parent, *parent.parents] if not p.exists()]
+        parent.mkdir(parents=True, exist_ok=True)
+        CREATED_FOLDERS.extend(str(p) for p in missing)
+    for k in range(10_000):
+        path = parent / (stamp if k == 0 else f"{stamp}_{k}")
+        if not create:
+            if not path.exists():
+                break
+            continue
+        try:
+            os.mkdir(path)
+        except FileExistsError:
+            continue
+        CREATED_FOLDERS.append(str(path))
+        break
+    else:
+        raise ConfigError("run_name", run_name, f"no free run folder under {parent} for {stamp}")
+    _CLAIMED[key] = str(path)
+    return str(path)
+
+
+def _run_dir_resolver(output_dir, run_name, pattern="%Y-%m-%d_%H-%M-%S") -> str:
+    """``${fourd.run_dir:<output_dir>,<run_name>[,<pattern>]}`` (conf/train.yaml, conf/evaluate.yaml): the claimed
+    run folder. Hydra resolves it before fourd's error handling runs, so a bad ``run_name`` is reported here: one
+    line on stderr and exit 2 (with ``HYDRA_FULL_ERROR=1`` the error is raised instead)."""
+    import os
+    import sys
+
+    try:
+        return claim_run_dir(output_dir, run_name, str(pattern))
+    except ConfigError as exc:
+        if os.environ.get("HYDRA_FULL_ERROR") == "1":
+            raise
+        print(f"configuration error: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
 
 
 def _condition_dim(condition, dim):
@@ -355,6 +561,7 @@ def register_configs() -> None:
     from omegaconf import OmegaConf
 
     OmegaConf.register_new_resolver("fourd.condition_dim", _condition_dim, replace=True)
+    OmegaConf.register_new_resolver("fourd.run_dir", _run_dir_resolver, replace=True)
     cs = ConfigStore.instance()
     cs.store(name="preprocess_schema", node=PreprocessRunConfig)
     cs.store(name="train_schema", node=TrainConfig)

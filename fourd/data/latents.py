@@ -22,9 +22,11 @@ __all__ = ["write_latents", "read_latents", "latent_splits", "latents_match"]
 SPLITS = ("train", "val", "test")
 
 
-def write_latents(path, splits: Dict[str, Dict[str, np.ndarray]], *, stage1: Dict[str, Optional[str]]) -> Path:
+def write_latents(path, splits: Dict[str, Dict[str, np.ndarray]], *, stage1: Dict[str, Optional[str]],
+                  inputs: Optional[dict] = None) -> Path:
     """Store ``{split: {"names", "shape", "motion"}}`` with the training split's statistics and ``stage1``
-    (``{"sdf": sha256, "deformation": sha256}``) in ``meta``, atomically."""
+    (``{"sdf": sha256, "deformation": sha256}``) in ``meta``, atomically; ``inputs``: a JSON-able record of
+    everything else that made the file (dataset settings, splits asked for), kept as ``meta["inputs"]``."""
     if "train" not in splits:
         raise ValueError("write_latents: the training split is needed for the normalisation statistics")
     arrays = {}
@@ -39,6 +41,8 @@ def write_latents(path, splits: Dict[str, Dict[str, np.ndarray]], *, stage1: Dic
     meta = {"stage1": dict(stage1), "shape_dim": int(train["shape"].shape[1]),
             "num_parts": int(train["motion"].shape[1]), "motion_dim": int(train["motion"].shape[2]),
             "splits": sorted(splits)}
+    if inputs is not None:
+        meta["inputs"] = inputs
     arrays["meta"] = np.array(json.dumps(meta))
     with atomic_path(path) as tmp, open(tmp, "wb") as fh:
         np.savez(fh, **arrays)

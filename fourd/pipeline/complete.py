@@ -150,13 +150,9 @@ def _read_rows(path: Path) -> list:
 
 def _check_settings(path: Path, settings: dict) -> None:
     """Refuse to resume ``path``'s folder with other settings than those it was written with."""
-    if path.is_file():
-        old = json.loads(path.read_text())
-        if old != settings:
-            diff = {k: (old.get(k), settings.get(k)) for k in set(old) | set(settings) if old.get(k) != settings.get(k)}
-            raise ValueError(f"{path.parent} holds a completion evaluation with other settings (old, new): {diff}; "
-                             "use a fresh output folder, the same settings, or resume=false")
-    _write_json(path, settings)
+    from fourd.pipeline.provenance import check_settings_file
+
+    check_settings_file(path, settings, "a completion evaluation (resume=false recomputes it)")
 
 
 def summarize_rows(rows) -> dict:
@@ -178,7 +174,8 @@ def evaluate_completion(stage1, dataset, *, resolution: int = 128,
                         save_previews: int = 2, preview_frames: int = 6, preview_size: int = 160,
                         motion_centers: str = "mesh", method: str = "hierarchical", batch_points: int = 65536,
                         precision: str = "fp32", empty_surface: str = "record", seed: int = 0,
-                        method_name: str = "Ours (fourd)", resume: bool = True) -> dict:
+                        method_name: str = "Ours (fourd)", resume: bool = True,
+                        inputs: Optional[dict] = None) -> dict:
     """Table 2 evaluation of completion checkpoints on a `FourDDataset` split.
 
     For each item (in order, the first ``max_items``): complete from its cached ``input_points`` (T, I, 3) at its
@@ -203,6 +200,8 @@ def evaluate_completion(stage1, dataset, *, resolution: int = 128,
         seed: seed of the surface sampling of Chamfer-L1 (one generator per item, seeded ``[seed, index]``).
         method_name: the row name in the table.
         resume: skip the items already in ``out_dir/items.jsonl`` (their rows are kept); False recomputes all.
+        inputs: what else determines the results (the dataset's settings, split and items; JSON-able), recorded
+            in ``completion_config.json`` with the settings: resuming with other inputs is refused too.
         Other options: :func:`complete` and `completion_metrics`.
 
     Returns:
@@ -219,7 +218,8 @@ def evaluate_completion(stage1, dataset, *, resolution: int = 128,
     out_dir.mkdir(parents=True, exist_ok=True)
     items_path = out_dir / "items.jsonl"
     settings = {"resolution": resolution, "num_surface_points": num_surface_points, "motion_centers": motion_centers,
-                "method": method, "precision": precision, "seed": seed, "stage1_sha256": stage1.fingerprint()}
+                "method": method, "precision": precision, "seed": seed, "stage1_sha256": stage1.fingerprint(),
+                "inputs": inputs}
     earlier = {}
     if resume:
         _check_settings(out_dir / "completion_config.json", settings)

@@ -28,9 +28,36 @@ import torch
 from fourd.data.formats import MeshSequence
 from fourd.io.export import RiggedMotion
 
-__all__ = ["Sample", "generate", "decode_sample", "GENERATION_MODES"]
+__all__ = ["Sample", "generate", "decode_sample", "GENERATION_MODES", "check_sampler"]
 
 GENERATION_MODES = ("ours", "per_frame")
+
+
+def check_sampler(sampler: Dict, diffusion, where: str, *, max_steps: int) -> None:
+    """`fourd.config.ConfigError` naming ``<where>.<key>`` unless the sampler settings ``{"name", "steps", "eta",
+    "guidance_scale"}`` (missing keys: not checked) can run: a known sampler, ``1 <= steps <=`` the schedule's
+    ``num_train_timesteps`` (when discrete) and ``max_steps`` (``limits.sampler_steps``; continuous time has no
+    other bound), ``eta >= 0``, a finite ``guidance_scale``."""
+    import math
+
+    from fourd.config import ConfigError, check_size
+    from fourd.diffusion.gaussian import SAMPLERS
+
+    if "name" in sampler and sampler["name"] not in SAMPLERS:
+        raise ConfigError(f"{where}.name", sampler["name"], f"must be one of {', '.join(SAMPLERS)}")
+    n = int(getattr(diffusion, "num_train_timesteps", 0) or 0)
+    if "steps" in sampler:
+        limit, key = (min(n, max_steps), "the schedule's num_train_timesteps" if n <= max_steps else
+                      "limits.sampler_steps") if n > 0 else (max_steps, "limits.sampler_steps")
+        check_size(f"{where}.steps", sampler["steps"], limit, key)
+    for key, low in (("eta", 0.0), ("guidance_scale", None)):
+        value = sampler.get(key)
+        if key not in sampler:
+            continue
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or (
+                low is not None and value < low):
+            raise ConfigError(f"{where}.{key}", value, "must be a finite number" + (f" >= {low}" if low is not None
+                                                                                     else ""))
 
 
 @dataclass

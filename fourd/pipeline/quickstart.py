@@ -105,8 +105,9 @@ def run(cfg) -> dict:
     from fourd.pipeline.retarget import retarget
     from fourd.systems.diffusion import LatentDiffusionModule
 
-    root = Path(cfg.output_dir) / "quickstart" / time.strftime("%Y-%m-%d_%H-%M-%S")
-    root.mkdir(parents=True, exist_ok=True)
+    from fourd.config import claim_run_dir
+
+    root = Path(claim_run_dir(cfg.output_dir, "quickstart"))  # <time>, or <time>_1 ... when that one exists
     summary = {"run_dir": str(root)}
     t_start = time.perf_counter()
     use = use_checkpoints(cfg)

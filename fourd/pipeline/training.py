@@ -15,19 +15,22 @@ import lightning as L
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from fourd.checkpoints import CheckpointError, instantiate, read_checkpoint
+from fourd.checkpoints import CheckpointError, instantiate, read_checkpoint, regular_file, weights_mismatch
+from fourd.config import ConfigError, InputError, claim_run_dir
+from fourd.pipeline.resume import resume_state
 from fourd.systems.base import NonFiniteLossError
 
 log = logging.getLogger(__name__)
 
 
 def run_directory(cfg: DictConfig) -> Path:
-    """The Hydra run folder when running under Hydra, else ``<output_dir>/<run_name>/<time>``."""
+    """The Hydra run folder when running under Hydra, else ``<output_dir>/<run_name>/<time>`` (``_1``, ``_2``, ...
+    when that exists; not made here)."""
     from hydra.core.hydra_config import HydraConfig
 
     if HydraConfig.initialized():
         return Path(HydraConfig.get().runtime.output_dir)
-    return Path(cfg.output_dir) / cfg.run_name / time.strftime("%Y-%m-%d_%H-%M-%S")
+    return Path(claim_run_dir(cfg.output_dir, cfg.run_name, create=False))
 
 
 def resolve_checkpoint(ckpt_path: Optional[str], cfg: DictConfig, run_dir: Path) -> Optional[str]:
@@ -43,45 +46,91 @@ def resolve_checkpoint(ckpt_path: Optional[str], cfg: DictConfig, run_dir: Path)
     path = Path(ckpt_path)
     if path.is_dir():
         path = path / "checkpoints" / "last.ckpt"
-    if not path.is_file():
-        raise FileNotFoundError(f"ckpt_path={ckpt_path!r}: {path} does not exist")
+    regular_file(path, f"ckpt_path={ckpt_path!r}: {path}")
     return str(path)
+
+
+#: keys a resume checkpoint must have besides the weights
+RESUME_KEYS = ("optimizer_states", "loops", "epoch", "global_step")
 
 
 def read_resume_checkpoint(path: str, cfg: DictConfig) -> dict:
     """The checkpoint to resume ``cfg`` from, checked before anything is written: readable, safe, of the same system
-    class, a training state (optimizer and loop states). Anything else is a one-line `CheckpointError`."""
+    class, a training state (optimizer and loop states) with epochs left to train under ``trainer.max_epochs``.
+    Anything else is a one-line `CheckpointError`."""
     ckpt = read_checkpoint(path, expected_target=cfg.model._target_)
-    missing = [k for k in ("optimizer_states", "loops", "epoch", "global_step") if k not in ckpt]
+    missing = [k for k in RESUME_KEYS if k not in ckpt]
     if missing:
         raise CheckpointError(f"{path}: not a training state to resume (no {', '.join(missing)}); a run folder's "
                               "checkpoints/last.ckpt is")
+    for key in ("epoch", "global_step"):
+        if isinstance(ckpt[key], bool) or not isinstance(ckpt[key], int) or ckpt[key] < 0:
+            raise CheckpointError(f"{path}: its {key} is {ckpt[key]!r}, not a count")
+    try:
+        done = int(ckpt["loops"]["fit_loop"]["epoch_progress"]["current"]["completed"])
+    except (KeyError, TypeError, ValueError):
+        raise CheckpointError(f"{path}: its loops hold no fit_loop epoch_progress (not a Lightning training "
+                              "state)") from None
+    if done >= cfg.trainer.max_epochs:
+        raise ConfigError("trainer.max_epochs", cfg.trainer.max_epochs,
+                          f"{path} has already trained {done} epochs: nothing is left to train; raise it")
     return ckpt
 
 
 def check_weights_fit(module: L.LightningModule, ckpt: dict, path: str) -> None:
     """`CheckpointError` unless the checkpoint's weights have exactly the module's names and shapes."""
-    mine = {k: tuple(v.shape) for k, v in module.state_dict().items()}
-    theirs = {k: tuple(v.shape) for k, v in ckpt["state_dict"].items()}
-    if mine == theirs:
-        return
-    extra, lacking = sorted(set(theirs) - set(mine)), sorted(set(mine) - set(theirs))
-    shape = sorted(k for k in set(mine) & set(theirs) if mine[k] != theirs[k])
-    detail = (f"unexpected {extra[0]!r}" if extra else f"missing {lacking[0]!r}" if lacking else
-              f"{shape[0]!r} is {theirs[shape[0]]} in the file, {mine[shape[0]]} in this config")
-    raise CheckpointError(f"{path}: its weights do not fit the network this config builds ({detail}; "
-                          f"{len(extra)} unexpected, {len(lacking)} missing, {len(shape)} of other shapes)")
+    problem = weights_mismatch({k: tuple(v.shape) for k, v in module.state_dict().items()},
+                               {k: tuple(v.shape) for k, v in ckpt["state_dict"].items()})
+    if problem is not None:
+        raise CheckpointError(f"{path}: its weights do not fit the network this config builds ({problem})")
+
+
+def _first_line(exc: BaseException) -> str:
+    while exc.__cause__ is not None:
+        exc = exc.__cause__
+    text = str(exc).strip()
+    return f"{type(exc).__name__}: {text.splitlines()[0][:300] if text else ''}"
 
 
 def build_module(cfg: DictConfig, checkpoint: Optional[dict] = None, source: str = "") -> L.LightningModule:
     """The system of ``cfg.model`` (a trusted, live config), with the run config attached; resuming, the objects the
-    checkpoint supplies (stage 2: its embedded stage 1) instead of loading them again."""
+    checkpoint supplies (stage 2: its embedded stage 1) instead of loading them again. A model config that does not
+    build is a `ConfigError` on ``model``; so are an optimiser or scheduler that its settings cannot make."""
+    from hydra.errors import InstantiationException
+
     objects = {}
     if checkpoint is not None:
         objects = hydra.utils.get_class(cfg.model._target_).checkpoint_objects(checkpoint, source)
-    module = instantiate(cfg.model, "the run config", trusted=True, **objects)
+    try:
+        module = instantiate(cfg.model, "the run config", trusted=True, **objects)
+    except InstantiationException as exc:
+        raise ConfigError("model", cfg.model.get("_target_"), f"does not build ({_first_line(exc)})") from exc
     module.set_run_config(OmegaConf.to_container(cfg, resolve=True))
     return module
+
+
+def fresh_optimizers(module: L.LightningModule) -> tuple:
+    """``(optimizers, schedulers)`` as lists, built once from the module's ``configure_optimizers`` (what Lightning
+    will build again in ``fit``), so that settings it cannot use fail here, naming ``model.optimizer`` or
+    ``model.scheduler``, before any file is written."""
+    opt_factory = getattr(module, "optimizer_factory", None)
+    if opt_factory is None:  # not a fourd BaseModule: Lightning's own hook
+        out = module.configure_optimizers()
+        return ([out] if isinstance(out, torch.optim.Optimizer) else list(out)), []
+    params = [p for p in module.parameters() if p.requires_grad]
+    try:
+        opt = opt_factory(params)
+    except (TypeError, ValueError, KeyError) as exc:
+        raise ConfigError("model.optimizer", getattr(opt_factory, "func", opt_factory).__name__,
+                          f"cannot be built from its settings ({_first_line(exc)})") from exc
+    schedulers = []
+    if module.scheduler_factory is not None:
+        try:
+            schedulers.append(module.scheduler_factory(opt))
+        except (TypeError, ValueError, KeyError, ZeroDivisionError) as exc:
+            raise ConfigError("model.scheduler", getattr(module.scheduler_factory, "func", "").__name__,
+                              f"cannot be built from its settings ({_first_line(exc)})") from exc
+    return [opt], schedulers
 
 
 def build_datamodule(cfg: DictConfig, module: L.LightningModule) -> L.LightningDataModule:
@@ -106,18 +155,18 @@ def build_loggers(cfg: DictConfig, run_dir: Path) -> list:
             loggers.append(hydra.utils.instantiate(node, save_dir=str(run_dir)))
         except Exception as exc:  # hydra wraps the cause (a missing optional package, a bad argument)
             cause = exc.__cause__ or exc
-            raise ValueError(f"logger.{name} ({node.get('_target_')}) could not be built: {cause}") from exc
+            raise ConfigError(f"logger.{name}", node.get("_target_"), f"could not be built: {cause}") from exc
     return loggers
 
 
 def _callback_class(name: str, node) -> type:
     target = node.get("_target_") if isinstance(node, DictConfig) else None
     if not target:
-        raise ValueError(f"callbacks.{name} has no _target_ (got {node!r})")
+        raise ConfigError(f"callbacks.{name}", node, "has no _target_")
     try:
         return hydra.utils.get_class(target)
     except Exception as exc:
-        raise ValueError(f"callbacks.{name}: cannot import {target}: {exc}") from exc
+        raise ConfigError(f"callbacks.{name}._target_", target, f"cannot be imported: {exc}") from exc
 
 
 def build_callbacks(cfg: DictConfig, run_dir: Path, monitor: str) -> list:
@@ -131,7 +180,7 @@ def build_callbacks(cfg: DictConfig, run_dir: Path, monitor: str) -> list:
 
     tr = cfg.trainer
     if tr.last_every_n_epochs < 1:
-        raise ValueError(f"trainer.last_every_n_epochs must be >= 1, got {tr.last_every_n_epochs}")
+        raise ConfigError("trainer.last_every_n_epochs", tr.last_every_n_epochs, "must be >= 1")
     callbacks = []
     for name, node in _group(cfg.get("callbacks")).items():
         cls = _callback_class(name, node)
@@ -153,7 +202,7 @@ def build_callbacks(cfg: DictConfig, run_dir: Path, monitor: str) -> list:
         try:
             callbacks.append(hydra.utils.instantiate(node, **kwargs))
         except Exception as exc:
-            raise ValueError(f"callbacks.{name} ({node._target_}) could not be built: {exc.__cause__ or exc}") from exc
+            raise ConfigError(f"callbacks.{name}", node._target_, f"could not be built: {exc.__cause__ or exc}") from exc
     # last.ckpt has a callback of its own: Lightning's save_last only rewrites it when a new best is saved, so a
     # run whose validation metric stopped improving would resume from its best epoch and lose the epochs after it
     callbacks.append(ModelCheckpoint(dirpath=run_dir / "checkpoints", filename="last", monitor=None, save_top_k=1,
@@ -181,7 +230,7 @@ def trainer_arguments(cfg: DictConfig) -> dict:
         if arg is None or (value is None and key not in FOURD_TRAINER_KEYS):
             continue
         if arg not in accepted:
-            raise ValueError(f"trainer.{key} is not a lightning.Trainer argument")
+            raise ConfigError(f"trainer.{key}", value, "is not a lightning.Trainer argument")
         args[arg] = value
     return args
 
@@ -203,18 +252,23 @@ class _HparamsMetric(L.Callback):
                 logger.log_metrics({"hp_metric": float(value)}, step=trainer.global_step)
 
 
-def build_trainer(cfg: DictConfig, run_dir: Path, monitor: str, callbacks=()) -> L.Trainer:
+def build_trainer(cfg: DictConfig, run_dir: Path, monitor: str, callbacks=(), plugins=()) -> L.Trainer:
     """The Trainer of a run: placement from ``cfg.hardware``, every ``cfg.trainer`` key passed through, the loggers
     of ``cfg.logger`` and the callbacks of ``cfg.callbacks`` (plus last.ckpt, and ``callbacks`` given in Python),
-    all under ``run_dir``."""
+    all under ``run_dir``. Settings Lightning refuses are an `InputError` naming the groups. Writes nothing."""
+    from lightning.fabric.utilities.exceptions import MisconfigurationException
+
     hw = cfg.hardware
-    return L.Trainer(
-        accelerator=hw.accelerator, devices=hw.devices, strategy=hw.strategy, precision=hw.precision,
-        num_nodes=hw.num_nodes, default_root_dir=str(run_dir), logger=build_loggers(cfg, run_dir) or False,
-        callbacks=build_callbacks(cfg, run_dir, monitor) + [_HparamsMetric(optimized_metric_name(cfg, monitor)),
-                                                            *callbacks],
-        **trainer_arguments(cfg),
-    )
+    try:
+        return L.Trainer(
+            accelerator=hw.accelerator, devices=hw.devices, strategy=hw.strategy, precision=hw.precision,
+            num_nodes=hw.num_nodes, default_root_dir=str(run_dir), logger=build_loggers(cfg, run_dir) or False,
+            callbacks=build_callbacks(cfg, run_dir, monitor) + [_HparamsMetric(optimized_metric_name(cfg, monitor)),
+                                                                *callbacks],
+            plugins=list(plugins) or None, **trainer_arguments(cfg),
+        )
+    except MisconfigurationException as exc:
+        raise InputError(f"hardware / trainer settings refused by Lightning: {_first_line(exc)}") from exc
 
 
 def optimized_metric_name(cfg: DictConfig, monitor: str) -> str:
@@ -320,7 +374,9 @@ def ddp_child_argv(argv: list, environ=os.environ) -> Optional[list]:
 def configure_torch(hardware) -> None:
     """This process's torch settings from ``hardware``: intra-op threads (``threads``, null keeps torch's) and
     flushing denormal floats to zero on the CPU (``flush_denormal``)."""
-    if hardware.threads:
+    if hardware.threads is not None:
+        if isinstance(hardware.threads, bool) or int(hardware.threads) < 1:
+            raise ConfigError("hardware.threads", hardware.threads, "must be >= 1 (or null: torch's default)")
         torch.set_num_threads(int(hardware.threads))
     torch.set_flush_denormal(bool(hardware.get("flush_denormal", True)))
 
@@ -331,8 +387,16 @@ def train(cfg: DictConfig, run_dir: Optional[Path] = None, *, callbacks=()) -> d
     by default the model's validation metric, or None if it was never logged). ``callbacks``: more Lightning
     callbacks for the Trainer (the quickstart's progress lines).
 
-    A NaN or infinite loss raises `NonFiniteLossError` (with the path of the last good checkpoint in the log).
+    Everything the config and a resume checkpoint can get wrong is checked before the run folder is written: the
+    settings, the checkpoint (`read_resume_checkpoint`; what of it reaches Lightning: `fourd.pipeline.resume`),
+    the network, optimiser, data splits and Trainer. A NaN or infinite loss raises `NonFiniteLossError` (with the
+    path of the last good checkpoint in the log).
     """
+    from fourd.checkpoints import set_checkpoint_limit
+    from fourd.config import check_train_config
+
+    check_train_config(cfg)
+    set_checkpoint_limit(cfg.limits.checkpoint_gib)
     run_dir = Path(run_dir) if run_dir is not None else run_directory(cfg)
     record_choices(cfg)
     ckpt = resolve_checkpoint(cfg.ckpt_path, cfg, run_dir)
@@ -340,24 +404,47 @@ def train(cfg: DictConfig, run_dir: Optional[Path] = None, *, callbacks=()) -> d
     configure_torch(cfg.hardware)
     L.seed_everything(cfg.seed, workers=True)
     module = build_module(cfg, resumed, ckpt or "")
+    optimizers, schedulers = fresh_optimizers(module)
+    check_sampler_setting(cfg, module)
     if resumed is not None:
         check_weights_fit(module, resumed, ckpt)
-        del resumed  # Lightning reads the file again in fit()
         if Path(ckpt).parent.name == "checkpoints":
             # resume inside the checkpoint's own run folder: TensorBoard curves and best-checkpoint tracking continue
             run_dir = Path(ckpt).parent.parent
             log.info("resuming %s in its run folder %s", ckpt, run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / ("config.yaml" if ckpt is None else f"config-resumed-{time.strftime('%Y%m%d-%H%M%S')}.yaml")).write_text(
-        OmegaConf.to_yaml(cfg, resolve=True))
+    encoding = None
     if hasattr(module, "latents_file"):  # stage 2: encode the dataset with the frozen stage 1 first
         from fourd.data.datamodule import FourDDataModule
-        from fourd.pipeline.latents import ensure_latents
 
         module.latents_file = module.latents_file or str(run_dir / "latents.npz")
-        ensure_latents(module.latents_file, module.stage1, FourDDataModule(cfg.dataset, seed=cfg.seed, progress=False))
+        encoding = FourDDataModule(cfg.dataset, seed=cfg.seed, progress=False)
+        check_splits(cfg, encoding)
     datamodule = build_datamodule(cfg, module)
-    trainer = build_trainer(cfg, run_dir, module.monitor, callbacks)
+    if encoding is None:
+        check_splits(cfg, datamodule)
+    io = None
+    if resumed is not None:
+        from fourd.pipeline.resume import ResumeCheckpointIO
+
+        io = ResumeCheckpointIO()
+    trainer = build_trainer(cfg, run_dir, module.monitor, callbacks, plugins=[io] if io is not None else ())
+    if resumed is not None:
+        io.hand_over(ckpt, resume_state(resumed, ckpt, trainer, optimizers, schedulers))
+        del resumed
+    del optimizers, schedulers
+    # ---- nothing above wrote into the run folder; from here on the run exists
+    run_dir.mkdir(parents=True, exist_ok=True)
+    name = "config.yaml" if ckpt is None else f"config-resumed-{time.strftime('%Y%m%d-%H%M%S')}.yaml"
+    config_file = run_dir / name
+    for k in range(1, 1000):  # two resumes started in one second keep both configs
+        if not config_file.exists():
+            break
+        config_file = run_dir / f"{Path(name).stem}_{k}.yaml"
+    config_file.write_text(OmegaConf.to_yaml(cfg, resolve=True))
+    if encoding is not None:
+        from fourd.pipeline.latents import ensure_latents
+
+        ensure_latents(module.latents_file, module.stage1, encoding)
     log_hyperparameters(trainer, cfg)
     last = run_dir / "checkpoints" / "last.ckpt"
     try:
@@ -373,7 +460,29 @@ def train(cfg: DictConfig, run_dir: Optional[Path] = None, *, callbacks=()) -> d
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if torch.is_tensor(v) and v.numel() == 1}
     name = optimized_metric_name(cfg, module.monitor)
     if cfg.get("optimized_metric") and name not in metrics and not cfg.trainer.fast_dev_run:
-        raise ValueError(f"optimized_metric={name!r} was never logged; logged metrics: {sorted(metrics)}")
+        raise ConfigError("optimized_metric", name, f"was never logged; logged metrics: {sorted(metrics)}")
     return {"run_dir": str(run_dir), "last": str(last) if last.exists() else None, "best": best or None,
             "metrics": metrics, "global_step": trainer.global_step,
             "optimized_metric": metrics.get(name), "optimized_metric_name": name}
+
+
+def check_sampler_setting(cfg: DictConfig, module) -> None:
+    """Stage 2: the model's sampler (previews during training) within ``limits.sampler_steps`` and its schedule."""
+    if getattr(module, "sampler", None) is None or getattr(module, "diffusion", None) is None:
+        return
+    from fourd.pipeline.generate import check_sampler
+
+    check_sampler(module.sampler, module.diffusion, "model.sampler", max_steps=int(cfg.limits.sampler_steps))
+
+
+def check_splits(cfg: DictConfig, datamodule) -> None:
+    """Set up the dataset (preprocessing its cache when missing) and refuse an empty training split, or an empty
+    validation split while validation runs, before the run folder is made."""
+    from fourd.data.split import DatasetError
+
+    datamodule.setup()
+    parts = ["train"] + ([] if cfg.trainer.limit_val_batches == 0 else ["val"])
+    for part in parts:
+        if len(datamodule.dataset(part)) == 0:
+            raise DatasetError(f"dataset {cfg.dataset.name!r}: its {part!r} split is empty (dataset.split, "
+                               f"{cfg.dataset.cache_dir}/split.json)")

@@ -1,4 +1,7 @@
-"""``command=encode``: latents of dataset splits from frozen stage-1 checkpoints, plus a decode round trip."""
+"""``command=encode``: latents of dataset splits from frozen stage-1 checkpoints, plus a decode round trip.
+
+An existing ``command.out`` is reused only when it was encoded from the same inputs (the stage-1 checkpoints'
+sha256, the dataset's settings and cache, the splits asked for); any difference is refused, naming it."""
 
 from __future__ import annotations
 
@@ -7,14 +10,28 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from fourd.data.datamodule import FourDDataModule
+from fourd.config import ConfigError
+from fourd.data.datamodule import SPLITS, FourDDataModule
+from fourd.data.latents import read_latents
 from fourd.eval.metrics import chamfer_l1
 from fourd.io.preview import save_comparison
 from fourd.ops.mesh_sdf import interpolate_surface, sample_surface
-from fourd.data.latents import read_latents
-from fourd.pipeline.commands import command_device
+from fourd.pipeline.commands import check_count, check_resolution, command_device
 from fourd.pipeline.latents import ensure_latents
 from fourd.pipeline.stage1 import Stage1
+
+
+def check(cfg) -> None:
+    """The settings of ``command=encode``, before any checkpoint or file is read."""
+    c = cfg.command
+    check_resolution(cfg)
+    check_count("command.batch_size", c.batch_size)
+    check_count("command.decode_items", c.decode_items, low=0)
+    splits = list(c.splits) if not isinstance(c.splits, str) else [c.splits]
+    if not splits or len(set(splits)) != len(splits) or not set(splits) <= set(SPLITS):
+        raise ConfigError("command.splits", splits, f"must be distinct splits of {', '.join(SPLITS)}")
+    if "train" not in splits:
+        raise ConfigError("command.splits", splits, "must include train (its statistics normalise the latents)")
 
 
 def run(cfg, run_dir: Path) -> dict:
@@ -22,7 +39,7 @@ def run(cfg, run_dir: Path) -> dict:
     out = Path(c.out) if c.out else run_dir / "latents.npz"
     dm = FourDDataModule(cfg.dataset, seed=cfg.seed)
     stage1 = Stage1.from_checkpoints(c.sdf, c.deformation, device=command_device(cfg))
-    ensure_latents(out, stage1, dm, splits=list(c.splits), batch_size=c.batch_size)
+    ensure_latents(out, stage1, dm, splits=list(c.splits), batch_size=c.batch_size, on_mismatch="refuse")
     latents = read_latents(out)
     result = {"latents": str(out), "counts": {s: int(len(latents[f"{s}/names"])) for s in c.splits
                                                if f"{s}/names" in latents}, "decoded": []}

@@ -6,8 +6,14 @@ Writes into the run folder, per sample as soon as it is decoded (so a crash lose
     samples/<name>_latent.npz     z (D,), shape (Ds,), motion (K, Dm), weights (N, K)[, condition (C, 3)]
     previews/<name>.png           frame strip (conditional: the condition point cloud in a row below)
     previews/<name>.gif           every frame
-    samples.jsonl                 one line of numbers per sample
+    samples.jsonl                 one line per sample: "status" "incomplete" while its files are written, then
+                                  "complete" with its numbers and files
+    sample_config.json            everything that determines the samples (checkpoint sha256, seeds, sizes, ...)
 and at the end ``samples.png`` (every sample, one row each) and the summary dict (``summary.json``).
+
+A rerun into the same folder resumes: it needs the same ``sample_config.json`` (else it is refused, naming what
+differs), keeps the complete samples whose files are all there, and redoes the others (each batch is seeded, so a
+redone sample is the one the first run would have written).
 
 The checkpoint decides conditional or not (``module.condition``). Conditions: ``"test_split"`` (the cached
 condition points of the first ``num_conditions`` test items of the dataset), or a file (.ply/.xyz/.npy/.obj/.npz):
@@ -18,7 +24,7 @@ like the training data (bounding-box centre to 0, largest side to ``box_size``).
 
 from __future__ import annotations
 
-import json
+import hashlib
 import logging
 from pathlib import Path
 from typing import Dict, List, Optional, Tuple
@@ -26,30 +32,47 @@ from typing import Dict, List, Optional, Tuple
 import numpy as np
 import torch
 
+from fourd.config import ConfigError, InputError, check_size
 from fourd.data.formats import FormatError, MeshSequence, atomic_path
-from fourd.io.export import export_sequence, load_mesh, load_point_cloud
+from fourd.io.export import MESH_EXTENSIONS, POINT_CLOUD_EXTENSIONS, export_sequence, load_mesh, load_point_cloud
 from fourd.io.preview import save_comparison, save_gif
 from fourd.ops.mesh_sdf import interpolate_surface, sample_surface
-from fourd.pipeline.generate import generate
+from fourd.pipeline.commands import (check_choice, check_count, check_formats, check_number, check_resolution,
+                                     check_sampler_overrides, checkpoint_sha256, command_device, read_jsonl,
+                                     stored_dataset, user_array_cap, user_file, write_jsonl)
+from fourd.pipeline.generate import GENERATION_MODES, check_sampler, generate
 from fourd.pipeline.retarget import normalise_mesh
-from fourd.pipeline.commands import command_device
 from fourd.systems.diffusion import LatentDiffusionModule
 
 log = logging.getLogger(__name__)
 
+DATASET_SOURCES = ("config", "checkpoint")
+
+
+class NoSampleDecoded(InputError, RuntimeError):
+    """Every sample of a run decoded to no surface: the checkpoint (an undertrained model?) gives nothing to export."""
+
 
 # ------------------------------------------------------------------------------------------ shared with retarget
-def command_dataset(cfg, checkpoint_config: Optional[dict]):
-    """The dataset config a command reads items from: ``cfg.dataset`` (``dataset_source: config``) or the one stored
-    in the checkpoint (``dataset_source: checkpoint``)."""
-    source = cfg.command.dataset_source
-    if source == "config":
+def command_dataset(cfg, checkpoint_config: Optional[dict], source: str = "the checkpoint"):
+    """The dataset config a command reads items from: ``cfg.dataset`` (``dataset_source: config``) or the one the
+    checkpoint was trained on (``dataset_source: checkpoint``; `fourd.pipeline.commands.stored_dataset`)."""
+    choice = cfg.command.dataset_source
+    check_choice("command.dataset_source", choice, DATASET_SOURCES)
+    if choice == "config":
         return cfg.dataset
-    if source == "checkpoint":
-        if not checkpoint_config or "dataset" not in checkpoint_config:
-            raise ValueError("command.dataset_source=checkpoint, but the checkpoint stores no dataset config")
-        return checkpoint_config["dataset"]
-    raise ValueError(f"command.dataset_source must be 'config' or 'checkpoint', got {source!r}")
+    if not checkpoint_config or "dataset" not in checkpoint_config:
+        raise InputError(f"command.dataset_source=checkpoint, but {source} stores no dataset config")
+    return stored_dataset(checkpoint_config["dataset"], cfg.dataset, source)
+
+
+def check_export_settings(c) -> None:
+    """The export and preview settings shared by sample and retarget."""
+    check_count("command.preview_frames", c.preview_frames)
+    check_count("command.preview_size", c.preview_size, low=8)
+    check_number("command.fps", c.fps)
+    if not str(c.subdir).strip() or Path(str(c.subdir)).is_absolute() or ".." in Path(str(c.subdir)).parts:
+        raise ConfigError("command.subdir", c.subdir, "must be a folder name inside the run folder")
 
 
 def write_item(out_dir: Path, name: str, seq: MeshSequence, rows: List[Tuple[str, object]], c,
@@ -66,18 +89,15 @@ def write_item(out_dir: Path, name: str, seq: MeshSequence, rows: List[Tuple[str
     return written
 
 
-def append_jsonl(path: Path, record: dict) -> None:
-    with open(path, "a") as fh:
-        fh.write(json.dumps(record, default=str) + "\n")
+def files_present(record: dict) -> bool:
+    """Whether every file a record lists (``files``, ``latent_file``) exists."""
+    paths = [record.get("latent_file")] if record.get("latent_file") else []
+    for value in (record.get("files") or {}).values():
+        paths += value if isinstance(value, list) else [value]
+    return all(Path(p).is_file() for p in paths)
 
 
 # ------------------------------------------------------------------------------------------ conditions
-def check_resolution(c) -> None:
-    """``command.resolution`` must give a grid (>= 2 samples per axis); checked before any checkpoint is loaded."""
-    if isinstance(c.resolution, bool) or not isinstance(c.resolution, int) or c.resolution < 2:
-        raise ValueError(f"command.resolution={c.resolution!r}: must be an integer >= 2 (grid samples per axis)")
-
-
 def condition_from_file(path, *, num_points: int, box_size: float, seed: int) -> np.ndarray:
     """(num_points, 3) float32 condition points from a mesh (surface samples) or a point cloud file (subsampled),
     normalised like the training data. A cloud with fewer than ``num_points`` points is resampled with repetition
@@ -112,52 +132,112 @@ def _conditions(cfg, module) -> List[Tuple[str, np.ndarray]]:
     c = cfg.command
     if module.condition != "pointcloud":
         if c.condition is not None:
-            raise ValueError(f"command.condition={c.condition!r}, but {module.checkpoint_path} is unconditional")
+            raise ConfigError("command.condition", c.condition, f"{module.checkpoint_path} is unconditional")
         return []
     if c.condition is None:
-        raise ValueError(f"{module.checkpoint_path} is point-cloud conditional: set command.condition to "
-                         "'test_split' or a point cloud / mesh file")
+        raise ConfigError("command.condition", None, f"{module.checkpoint_path} is point-cloud conditional: set "
+                                                     "it to 'test_split' or a point cloud / mesh file")
     if c.condition == "test_split":
         from fourd.data.datamodule import FourDDataModule
 
-        ds = FourDDataModule(command_dataset(cfg, module.fourd_config), seed=cfg.seed, progress=False).dataset("test")
+        dataset = command_dataset(cfg, module.fourd_config, module.checkpoint_path)
+        ds = FourDDataModule(dataset, seed=cfg.seed, progress=False).dataset("test")
         if len(ds) == 0:
-            raise ValueError("command.condition=test_split: the dataset's test split is empty")
+            raise InputError("command.condition=test_split: the dataset's test split is empty")
         count = min(int(c.num_conditions), len(ds))
         return [(ds.names[i], ds.get_arrays(i)["condition_points"].astype(np.float32)) for i in range(count)]
     path = Path(c.condition)
-    if not path.is_file():
-        raise ValueError(f"command.condition={c.condition!r}: no such file (or use 'test_split')")
-    return [(path.stem, condition_from_file(path, num_points=int(c.condition_points), box_size=float(c.box_size),
-                                            seed=int(c.seed)))]
+    try:
+        points = condition_from_file(path, num_points=int(c.condition_points), box_size=float(c.box_size),
+                                     seed=int(c.seed))
+    except ValueError as exc:  # FormatError included: the file's content
+        raise InputError(f"command.condition={str(path)!r}: {exc}") from None
+    return [(path.stem, points)]
 
 
 # ------------------------------------------------------------------------------------------ command
+def check(cfg) -> None:
+    """The settings of ``command=sample``, before any checkpoint or file is read."""
+    c, limits = cfg.command, cfg.limits
+    check_resolution(cfg)
+    check_size("command.num_frames", c.num_frames, int(limits.frames), "limits.frames")
+    for key in ("num_samples", "batch_size", "num_conditions"):
+        check_count(f"command.{key}", c[key])
+    for key in ("batch_points", "condition_points"):
+        check_size(f"command.{key}", c[key], int(limits.points), "limits.points")
+    check_choice("command.method", c.method, ("hierarchical", "dense"))
+    check_choice("command.mode", c.mode, GENERATION_MODES)
+    check_choice("command.precision", c.precision, ("fp32", "bf16", "fp16"))
+    check_choice("command.prefer", c.prefer, ("best", "last"))
+    check_choice("command.dataset_source", c.dataset_source, DATASET_SOURCES)
+    check_number("command.box_size", c.box_size, high=1.0)
+    check_formats("command.formats", c.formats)
+    check_export_settings(c)
+    check_sampler_overrides(cfg)
+    if c.condition is not None and c.condition != "test_split":
+        user_file(c.condition, "command.condition", suffixes=tuple(sorted(set(POINT_CLOUD_EXTENSIONS + MESH_EXTENSIONS))),
+                  max_bytes=user_array_cap(cfg))
+
+
+def _settings(cfg, module, sampler: dict, conditions) -> dict:
+    """Everything that determines the samples of this run (what ``sample_config.json`` records)."""
+    c = cfg.command
+    return {"checkpoint": str(module.checkpoint_path), "checkpoint_sha256": checkpoint_sha256(module.checkpoint_path),
+            "seed": int(c.seed), "num_samples": int(c.num_samples), "batch_size": int(c.batch_size),
+            "num_frames": int(c.num_frames), "resolution": int(c.resolution), "method": c.method, "mode": c.mode,
+            "batch_points": int(c.batch_points), "precision": c.precision, "sampler": sampler,
+            "conditions": [[label, hashlib.sha256(np.ascontiguousarray(p).tobytes()).hexdigest()]
+                           for label, p in conditions],
+            "formats": list(c.formats), "subdir": str(c.subdir)}
+
+
 def run(cfg, run_dir: Path) -> dict:
     c = cfg.command
-    check_resolution(c)
     module = LatentDiffusionModule.load_from_checkpoint(c.checkpoint, map_location=command_device(cfg),
                                                         prefer=c.prefer)
+    overrides = {k: v for k, v in dict(c.sampler or {}).items() if v is not None}
+    sampler = {**module.sampler, **overrides}
+    check_sampler(sampler, module.diffusion, "command.sampler" if overrides else f"{module.checkpoint_path}: "
+                  "model.sampler", max_steps=int(cfg.limits.sampler_steps))
     conditions = _conditions(cfg, module)
-    sampler = {k: v for k, v in dict(c.sampler or {}).items() if v is not None}
     jobs: List[Tuple[Optional[str], Optional[np.ndarray]]] = (
         [(label, pts) for label, pts in conditions for _ in range(int(c.num_samples))] if conditions
         else [(None, None)] * int(c.num_samples))
+    # ---- every input is read and checked: from here on the run folder is written
     run_dir = Path(run_dir)
+    from fourd.pipeline.provenance import check_settings_file, write_json
+
+    check_settings_file(run_dir / "sample_config.json", _settings(cfg, module, sampler, conditions), "samples")
     log_file = run_dir / "samples.jsonl"
-    records, overview = [], []
-    batch = max(1, int(c.batch_size))
+    done = {r["name"]: r for r in read_jsonl(log_file)
+            if r.get("status") == "complete" and "name" in r and files_present(r)}
+    if done:
+        log.info("%s: keeping %d complete samples of an earlier run", run_dir, len(done))
+    records: Dict[str, dict] = {}
+    overview = []
+    batch = int(c.batch_size)
     for b, start in enumerate(range(0, len(jobs), batch)):
         chunk = jobs[start : start + batch]
+        names = [f"sample_{start + j:03d}" for j in range(len(chunk))]
+        if all(n in done for n in names):
+            for n in names:
+                records[n] = done[n]
+                overview += _kept_rows(done[n])
+            continue
         cond = None
         if conditions:
             cond = torch.as_tensor(np.stack([p for _, p in chunk]), device=module.device)
         samples = generate(module, len(chunk), num_frames=int(c.num_frames), resolution=int(c.resolution),
                            seed=int(c.seed) + b, condition_points=cond, method=c.method, mode=c.mode,
                            sampler=sampler, batch_points=int(c.batch_points), precision=c.precision)
-        for j, (smp, (label, pts)) in enumerate(zip(samples, chunk)):
-            name = f"sample_{start + j:03d}"
-            rec = {"name": name, "condition": label, "extract_seconds": smp.extract_seconds,
+        for name, smp, (label, pts) in zip(names, samples, chunk):
+            if name in done:
+                records[name] = done[name]
+                overview += _kept_rows(done[name])
+                continue
+            records[name] = {"name": name, "status": "incomplete", "condition": label}
+            write_jsonl(log_file, _ordered(records, done))  # a reader (or a rerun) sees it is not finished
+            rec = {"name": name, "status": "incomplete", "condition": label, "extract_seconds": smp.extract_seconds,
                    "total_seconds": smp.total_seconds, "error": smp.error}
             shape, motion = module.split_latent(torch.as_tensor(smp.latent)[None])
             arrays = {"z": smp.latent, "shape": shape[0].numpy(), "motion": motion[0].numpy()}
@@ -176,22 +256,44 @@ def run(cfg, run_dir: Path) -> dict:
             with atomic_path(latent_file, suffix=".npz") as tmp, open(tmp, "wb") as fh:
                 np.savez(fh, **arrays)
             rec["latent_file"] = str(latent_file)
-            append_jsonl(log_file, rec)
-            records.append(rec)
-    ok = [r for r in records if r["error"] is None]
+            rec["status"] = "complete"
+            records[name] = rec
+            write_jsonl(log_file, _ordered(records, done))
+    ordered = _ordered(records, {})
+    ok = [r for r in ordered if r.get("error") is None]
     result = {
         "checkpoint": module.checkpoint_path, "conditional": bool(conditions), "mode": c.mode,
-        "num_requested": len(jobs), "num_generated": len(ok), "num_failed": len(records) - len(ok),
+        "num_requested": len(jobs), "num_generated": len(ok), "num_failed": len(ordered) - len(ok),
+        "num_kept": sum(1 for n in records if n in done),
         "mean_extract_seconds": float(np.mean([r["extract_seconds"] for r in ok])) if ok else None,
         "mean_total_seconds": float(np.mean([r["total_seconds"] for r in ok])) if ok else None,
-        "samples": records,
+        "samples": ordered,
     }
     if overview:
         result["overview"] = str(save_comparison(run_dir / "samples.png", overview, num_frames=int(c.preview_frames),
                                                  size=int(c.preview_size)))
     if not ok:
         result["warning"] = "no sample decoded to a surface (an undertrained model?): see samples[*].error"
-        (run_dir / "summary.json").write_text(json.dumps(result, indent=1, default=str))
-        raise RuntimeError(f"all {len(records)} samples failed ({records[0]['error'] if records else 'none requested'}); "
+        write_json(run_dir / "summary.json", result)
+        raise NoSampleDecoded(f"all {len(ordered)} samples failed ({ordered[0]['error'] if ordered else 'none requested'}); "
                            f"details in {run_dir / 'summary.json'}")
     return result
+
+
+def _ordered(records: Dict[str, dict], kept: Dict[str, dict]) -> List[dict]:
+    """The records by sample name: this run's, and the kept ones of an earlier run not reached yet."""
+    merged = {**kept, **records}
+    return [merged[n] for n in sorted(merged)]
+
+
+def _kept_rows(record: dict) -> list:
+    """Overview rows of a sample kept from an earlier run: its exported ``.npz`` sequence, when there is one."""
+    npz = (record.get("files") or {}).get("npz")
+    if not npz:
+        return []
+    from fourd.data.formats import read_npz_sequence
+
+    try:
+        return [(record["name"], read_npz_sequence(npz))]
+    except FormatError:
+        return []
