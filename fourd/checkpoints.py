@@ -91,19 +91,21 @@ def _walk(node: Any, where: str) -> Iterable[tuple]:
         for i, value in enumerate(node):
             yield from _walk(value, f"{where}[{i}]")
     elif isinstance(node, str) and "${" in node:
-        yield where, ("interpolation", node)
+        yield where, ("an interpolation", node)
+    elif isinstance(node, str) and node == "???":
+        yield where, ("a missing value", node)
 
 
 def check_targets(config: Any, source: str) -> None:
     """Raise `CheckpointError` naming ``source`` unless every ``_target_`` in ``config`` (plain dicts and lists,
-    any depth) is a string on the allowlist and no string holds an interpolation."""
+    any depth) is a string on the allowlist and no string holds an interpolation or is a missing value (``???``)."""
     from omegaconf import DictConfig, ListConfig, OmegaConf
 
     if isinstance(config, (DictConfig, ListConfig)):
         config = OmegaConf.to_container(config, resolve=False)
     for where, target in _walk(config, ""):
         if isinstance(target, tuple):
-            raise CheckpointError(f"{source}: {where} holds an interpolation {target[1]!r}; stored configs must be "
+            raise CheckpointError(f"{source}: {where} holds {target[0]} {target[1]!r}; stored configs must be "
                                   "plain values")
         if not isinstance(target, str) or target not in ALLOWED_TARGETS:
             raise CheckpointError(f"{source}: {where}._target_ = {target!r} is not on fourd's allowlist of classes "
@@ -245,7 +247,7 @@ def read_checkpoint(path, *, map_location="cpu", expected_target: Optional[str] 
 def _check_plain_strings(node: Any, source: str) -> None:
     for where, target in _walk(node, ""):
         if isinstance(target, tuple):
-            raise CheckpointError(f"{source}: {where} holds an interpolation {target[1]!r}; stored configs must be "
+            raise CheckpointError(f"{source}: {where} holds {target[0]} {target[1]!r}; stored configs must be "
                                   "plain values")
 
 

@@ -67,7 +67,7 @@ def read_resume_checkpoint(path: str, cfg: DictConfig) -> dict:
         if isinstance(ckpt[key], bool) or not isinstance(ckpt[key], int) or ckpt[key] < 0:
             raise CheckpointError(f"{path}: its {key} is {ckpt[key]!r}, not a count")
     try:
-        done = int(ckpt["loops"]["fit_loop"]["epoch_progress"]["current"]["completed"])
+        done = int(ckpt["loops"]["fit_loop"]["epoch_progress"]["current"]["processed"])  # epochs trained
     except (KeyError, TypeError, ValueError):
         raise CheckpointError(f"{path}: its loops hold no fit_loop epoch_progress (not a Lightning training "
                               "state)") from None

@@ -205,15 +205,23 @@ def stored_dataset(stored, live, source: str):
     if not isinstance(stored, dict):
         raise CheckpointError(f"{source}: its dataset section is a {type(stored).__name__}, not a mapping")
     check_targets(stored, f"{source} (dataset)")
+
+    def schema(node):
+        try:
+            return as_dataset_config(node)
+        except (ConfigError, OmegaConfBaseException, ValueError, TypeError) as exc:
+            text = " ".join(str(exc).split())
+            raise CheckpointError(f"{source}: its dataset section does not fit the dataset schema ({text[:300]})") \
+                from None
+
+    theirs = schema(stored)  # the whole section: unknown keys, wrong kinds and missing values are refused
     mine = as_dataset_config(live)
     merged = OmegaConf.to_container(OmegaConf.structured(mine))
+    stored = OmegaConf.to_container(OmegaConf.structured(theirs))
     for key in STORED_DATASET_KEYS:
-        if key in stored:
-            merged[key] = stored[key]
-    split = stored.get("split", {})
-    if not isinstance(split, dict):
-        raise CheckpointError(f"{source}: its dataset.split is a {type(split).__name__}, not a mapping")
-    merged["split"].update({k: split[k] for k in STORED_SPLIT_KEYS if k in split})
+        merged[key] = stored[key]
+    split = stored["split"]
+    merged["split"].update({k: split[k] for k in STORED_SPLIT_KEYS})
     if (split.get("lists") is None) != (mine.split.lists is None):
         raise CheckpointError(
             f"{source}: its dataset was split {'by list files' if split.get('lists') else 'by seed'}, this run's "
@@ -221,12 +229,7 @@ def stored_dataset(stored, live, source: str):
             "lists folder it was trained with on the command line (a checkpoint never names a folder to read), or "
             "use this run's dataset config")
     merged["generate"] = None
-    try:
-        ds = as_dataset_config(merged)
-    except (ConfigError, OmegaConfBaseException, ValueError, TypeError) as exc:
-        text = " ".join(str(exc).split())
-        raise CheckpointError(f"{source}: its dataset section does not fit the dataset schema ({text[:300]})") \
-            from None
+    ds = schema(merged)
     root = cache_root(ds)
     if not (root / "index.json").is_file():
         trained = stored.get("cache_dir")
