@@ -39,7 +39,8 @@ def _user_errors() -> List[Tuple[Tuple[Type[BaseException], ...], int, str]]:
 
     return [
         ((ConfigError, DatasetError, OmegaConfBaseException), 2, "configuration error"),
-        ((InputError, FormatError, NonFiniteLossError, MisconfigurationException), 1, "error"),
+        ((InputError, FormatError, NonFiniteLossError, MisconfigurationException, FileNotFoundError,
+          PermissionError, NotADirectoryError, IsADirectoryError), 1, "error"),
     ]
 
 

@@ -16,7 +16,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from fourd.checkpoints import CheckpointError, instantiate, read_checkpoint, regular_file, weights_mismatch
-from fourd.config import ConfigError, InputError, claim_run_dir
+from fourd.config import ConfigError, claim_run_dir
 from fourd.pipeline.resume import resume_state
 from fourd.systems.base import NonFiniteLossError
 
@@ -107,6 +107,43 @@ def build_module(cfg: DictConfig, checkpoint: Optional[dict] = None, source: str
         raise ConfigError("model", cfg.model.get("_target_"), f"does not build ({_first_line(exc)})") from exc
     module.set_run_config(OmegaConf.to_container(cfg, resolve=True))
     return module
+
+
+_KINDS = {int: (int, float), float: (int, float), bool: (bool,), str: (str,)}
+
+
+def check_factory_settings(node, key: str) -> None:
+    """Each setting of an optimiser or scheduler config (``model.optimizer``, ``model.scheduler``) must be an
+    argument of its class, of the kind the class declares (its annotation, else its default): ``lr=abc`` or
+    ``step_size=abc`` is a `ConfigError` naming the key, not an error at the first step of training."""
+    import inspect
+
+    if node is None or not hasattr(node, "items") or "_target_" not in node:
+        return
+    node = OmegaConf.to_container(node, resolve=True) if OmegaConf.is_config(node) else dict(node)
+    try:
+        params = inspect.signature(hydra.utils.get_class(node["_target_"]).__init__).parameters
+    except Exception as exc:  # noqa: BLE001 - an unimportable target: named with its cause
+        raise ConfigError(f"{key}._target_", node["_target_"], f"cannot be imported ({_first_line(exc)})") from exc
+    takes_any = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
+    for name, value in node.items():
+        if name.startswith("_"):
+            continue
+        if name not in params:
+            if takes_any:
+                continue
+            raise ConfigError(f"{key}.{name}", value, f"is not an argument of {node['_target_']}")
+        param = params[name]
+        kind = {"int": int, "float": float, "bool": bool, "str": str}.get(param.annotation, param.annotation)
+        if kind not in _KINDS:
+            default = param.default
+            kind = type(default) if type(default) in _KINDS else None
+        if kind is None or value is None:
+            continue
+        ok = isinstance(value, _KINDS[kind]) and (kind is bool or not isinstance(value, bool))
+        if not ok:
+            article = "an" if kind is int else "a"
+            raise ConfigError(f"{key}.{name}", value, f"must be {article} {kind.__name__} ({node['_target_']})")
 
 
 def fresh_optimizers(module: L.LightningModule) -> tuple:
@@ -255,7 +292,7 @@ class _HparamsMetric(L.Callback):
 def build_trainer(cfg: DictConfig, run_dir: Path, monitor: str, callbacks=(), plugins=()) -> L.Trainer:
     """The Trainer of a run: placement from ``cfg.hardware``, every ``cfg.trainer`` key passed through, the loggers
     of ``cfg.logger`` and the callbacks of ``cfg.callbacks`` (plus last.ckpt, and ``callbacks`` given in Python),
-    all under ``run_dir``. Settings Lightning refuses are an `InputError` naming the groups. Writes nothing."""
+    all under ``run_dir``. Settings Lightning refuses are a `ConfigError` naming the groups. Writes nothing."""
     from lightning.fabric.utilities.exceptions import MisconfigurationException
 
     hw = cfg.hardware
@@ -268,7 +305,8 @@ def build_trainer(cfg: DictConfig, run_dir: Path, monitor: str, callbacks=(), pl
             plugins=list(plugins) or None, **trainer_arguments(cfg),
         )
     except MisconfigurationException as exc:
-        raise InputError(f"hardware / trainer settings refused by Lightning: {_first_line(exc)}") from exc
+        raise ConfigError("hardware", f"{hw.accelerator}/{hw.devices}/{hw.strategy}",
+                          f"refused by Lightning with these trainer.* settings ({_first_line(exc)})") from exc
 
 
 def optimized_metric_name(cfg: DictConfig, monitor: str) -> str:
@@ -402,6 +440,8 @@ def train(cfg: DictConfig, run_dir: Optional[Path] = None, *, callbacks=()) -> d
     ckpt = resolve_checkpoint(cfg.ckpt_path, cfg, run_dir)
     resumed = read_resume_checkpoint(ckpt, cfg) if ckpt is not None else None
     configure_torch(cfg.hardware)
+    for key in ("optimizer", "scheduler"):
+        check_factory_settings(cfg.model.get(key), f"model.{key}")
     L.seed_everything(cfg.seed, workers=True)
     module = build_module(cfg, resumed, ckpt or "")
     optimizers, schedulers = fresh_optimizers(module)

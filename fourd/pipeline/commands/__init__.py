@@ -124,9 +124,9 @@ def check_sampler_overrides(cfg, key: str = "command.sampler") -> dict:
 # ------------------------------------------------------------------------------------------ user files
 def user_file(value, key: str, *, suffixes: Sequence[str], max_bytes: int) -> Path:
     """A file a setting names (a condition cloud, a mesh, a sequence ``.npz``), checked before it is read: it
-    exists, is a regular file (not a FIFO or a device such as ``/dev/zero``), has one of ``suffixes`` (any case), and
-    its arrays (``.npy``, ``.npz``: read from their headers) declare at most ``max_bytes``. `InputError` naming
-    ``key`` otherwise."""
+    exists, is a regular file (not a FIFO or a device such as ``/dev/zero``), has one of ``suffixes`` (any case), a
+    text format (.obj, .xyz, .off) is not UTF-16, and its arrays (``.npy``, ``.npz``: read from their headers)
+    declare at most ``max_bytes``. `InputError` naming ``key`` otherwise."""
     import os
     import stat
 
@@ -143,6 +143,12 @@ def user_file(value, key: str, *, suffixes: Sequence[str], max_bytes: int) -> Pa
         raise InputError(f"{key}={str(value)!r}: is {file_kind(info.st_mode)}, not a file to read")
     if path.suffix.lower() not in tuple(s.lower() for s in suffixes):
         raise InputError(f"{key}={str(value)!r}: not one of the file types {', '.join(suffixes)}")
+    if path.suffix.lower() in (".obj", ".xyz", ".off"):
+        with open(path, "rb") as fh:
+            head = fh.read(4096)
+        if head.startswith((b"\xff\xfe", b"\xfe\xff")) or b"\x00" in head:
+            raise InputError(f"{key}={str(value)!r}: is UTF-16 or binary, not the ASCII / UTF-8 text a "
+                             f"{path.suffix.lower()} file holds")
     declared = declared_bytes(path)
     if declared > max_bytes:
         raise InputError(f"{key}={str(value)!r}: its arrays declare {declared / 2**30:.2f} GiB, more than "
