@@ -27,7 +27,7 @@ hydra:
   run:
     dir: ${fourd.run_dir:${output_dir},${run_name}}
   sweep:
-    dir: ${fourd.run_dir:${output_dir}/multirun,${run_name}}
+    dir: ${fourd.sweep_dir:${output_dir}/multirun,${run_name}}
     subdir: ${hydra.job.num}
   job:
     chdir: false

@@ -536,20 +536,41 @@ def claim_run_dir(output_dir, run_name, pattern: str = "%Y-%m-%d_%H-%M-%S", *, c
     return str(path)
 
 
-def _run_dir_resolver(output_dir, run_name, pattern="%Y-%m-%d_%H-%M-%S") -> str:
-    """``${fourd.run_dir:<output_dir>,<run_name>[,<pattern>]}`` (conf/train.yaml, conf/evaluate.yaml): the claimed
-    run folder. Hydra resolves it before fourd's error handling runs, so a bad ``run_name`` is reported here: one
-    line on stderr and exit 2 (with ``HYDRA_FULL_ERROR=1`` the error is raised instead)."""
+def _multirun() -> bool:
+    try:
+        from hydra.core.hydra_config import HydraConfig
+        from hydra.types import RunMode
+
+        return HydraConfig.initialized() and HydraConfig.get().mode == RunMode.MULTIRUN
+    except Exception:  # noqa: BLE001 - outside a Hydra app: not a multirun
+        return False
+
+
+def _claimed(output_dir, run_name, create: bool) -> str:
     import os
     import sys
 
     try:
-        return claim_run_dir(output_dir, run_name, str(pattern))
+        return claim_run_dir(output_dir, run_name, create=create)
     except ConfigError as exc:
         if os.environ.get("HYDRA_FULL_ERROR") == "1":
             raise
         print(f"configuration error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
+
+
+def _run_dir_resolver(output_dir, run_name) -> str:
+    """``${fourd.run_dir:<output_dir>,<run_name>}`` (``hydra.run.dir`` of conf/train.yaml, conf/evaluate.yaml): the
+    claimed run folder. Hydra resolves it before fourd's error handling runs, so a bad ``run_name`` is reported
+    here: one line on stderr and exit 2 (with ``HYDRA_FULL_ERROR=1`` the error is raised instead). Read inside a
+    multirun job (Lightning's DDP launcher does), it names a folder without claiming it: the job's folder is the
+    sweep's."""
+    return _claimed(output_dir, run_name, create=not _multirun())
+
+
+def _sweep_dir_resolver(output_dir, run_name) -> str:
+    """``${fourd.sweep_dir:<output_dir>/multirun,<run_name>}`` (``hydra.sweep.dir``): the claimed sweep folder."""
+    return _claimed(output_dir, run_name, create=True)
 
 
 def _condition_dim(condition, dim):
@@ -561,7 +582,10 @@ def register_configs() -> None:
     from omegaconf import OmegaConf
 
     OmegaConf.register_new_resolver("fourd.condition_dim", _condition_dim, replace=True)
-    OmegaConf.register_new_resolver("fourd.run_dir", _run_dir_resolver, replace=True)
+    # cached in the config (like Hydra's ${now:}): a sweep's job configs, in this process or a launcher's others,
+    # read the folder the sweep claimed instead of claiming one each
+    OmegaConf.register_new_resolver("fourd.run_dir", _run_dir_resolver, replace=True, use_cache=True)
+    OmegaConf.register_new_resolver("fourd.sweep_dir", _sweep_dir_resolver, replace=True, use_cache=True)
     cs = ConfigStore.instance()
     cs.store(name="preprocess_schema", node=PreprocessRunConfig)
     cs.store(name="train_schema", node=TrainConfig)

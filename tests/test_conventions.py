@@ -71,7 +71,7 @@ def test_trainer_typos_and_duplicates_are_errors(compose, override, match):
 
 def test_new_trainer_key_added_with_plus_is_rejected_at_start(compose, tmp_path):
     cfg = compose("train", ["+trainer.profilr=simple"])  # Hydra lets '+' add a key past the schema...
-    with pytest.raises(ValueError, match="trainer.profilr is not a lightning.Trainer argument"):
+    with pytest.raises(ValueError, match="trainer.profilr='simple': is not a lightning.Trainer argument"):
         build_trainer(cfg, tmp_path, "val/sdf_l1")  # ...so the Trainer's signature rejects it before anything runs
 
 

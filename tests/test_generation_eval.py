@@ -234,7 +234,7 @@ def test_command_on_tiny_checkpoint(tiny_checkpoints, compose, tmp_path):
         "command.resolution=16", "command.multiple=3.0", "command.sample_batch_size=2", "command.progress=false",
         "command.sampler.steps=2",
         f"output_dir={tmp_path}",
-    ])
+    ] + [o for o in tiny_checkpoints["base"] if o.startswith("dataset")])  # the cache the checkpoint was trained on
     res = run_command(cfg, tmp_path / "run")
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary["num_samples"] == res["num_samples"] >= 1
