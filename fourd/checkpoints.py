@@ -228,8 +228,8 @@ def read_checkpoint(path, *, map_location="cpu", expected_target: Optional[str] 
     stage1 = ckpt.get("stage1")
     if stage1 is not None and not isinstance(stage1, dict):
         raise CheckpointError(f"{path}: its stage1 section is a {type(stage1).__name__}, not a mapping")
-    for key, section in (stage1 or {}).items():
-        check_targets(section.get("config") if isinstance(section, dict) else section, f"{path} (stage1.{key})")
+    for key, section in (stage1 or {}).items():  # network configs, provenance, the dataset each was trained on
+        check_targets(section, f"{path} (stage1.{key})")
     if expected_target is not None and model["_target_"] != expected_target:
         raise CheckpointError(f"{path}: holds a {model['_target_'].rsplit('.', 1)[-1]}, expected a "
                               f"{expected_target.rsplit('.', 1)[-1]}")

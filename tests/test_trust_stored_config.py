@@ -17,7 +17,6 @@ from pathlib import Path
 import pytest
 import torch
 
-from conftest import CONF_DIR
 from fourd.checkpoints import CheckpointError, read_checkpoint, set_checkpoint_limit
 from fourd.pipeline.cli import run_entry
 from fourd.pipeline.commands import run_command
