@@ -56,8 +56,7 @@ RESUME_KEYS = ("optimizer_states", "loops", "epoch", "global_step")
 
 def read_resume_checkpoint(path: str, cfg: DictConfig) -> dict:
     """The checkpoint to resume ``cfg`` from, checked before anything is written: readable, safe, of the same system
-    class, a training state (optimizer and loop states) with epochs left to train under ``trainer.max_epochs``.
-    Anything else is a one-line `CheckpointError`."""
+    class, a training state (optimizer and loop states). Anything else is a one-line `CheckpointError`."""
     ckpt = read_checkpoint(path, expected_target=cfg.model._target_)
     missing = [k for k in RESUME_KEYS if k not in ckpt]
     if missing:
@@ -66,6 +65,12 @@ def read_resume_checkpoint(path: str, cfg: DictConfig) -> dict:
     for key in ("epoch", "global_step"):
         if isinstance(ckpt[key], bool) or not isinstance(ckpt[key], int) or ckpt[key] < 0:
             raise CheckpointError(f"{path}: its {key} is {ckpt[key]!r}, not a count")
+    return ckpt
+
+
+def check_epochs_left(ckpt: dict, path: str, cfg: DictConfig) -> None:
+    """A `ConfigError` on ``trainer.max_epochs`` when the resume checkpoint has already trained that many epochs
+    (Lightning would return at once, writing nothing new)."""
     try:
         done = int(ckpt["loops"]["fit_loop"]["epoch_progress"]["current"]["processed"])  # epochs trained
     except (KeyError, TypeError, ValueError):
@@ -74,7 +79,6 @@ def read_resume_checkpoint(path: str, cfg: DictConfig) -> dict:
     if done >= cfg.trainer.max_epochs:
         raise ConfigError("trainer.max_epochs", cfg.trainer.max_epochs,
                           f"{path} has already trained {done} epochs: nothing is left to train; raise it")
-    return ckpt
 
 
 def check_weights_fit(module: L.LightningModule, ckpt: dict, path: str) -> None:
@@ -448,6 +452,7 @@ def train(cfg: DictConfig, run_dir: Optional[Path] = None, *, callbacks=()) -> d
     check_sampler_setting(cfg, module)
     if resumed is not None:
         check_weights_fit(module, resumed, ckpt)
+        check_epochs_left(resumed, ckpt, cfg)
         if Path(ckpt).parent.name == "checkpoints":
             # resume inside the checkpoint's own run folder: TensorBoard curves and best-checkpoint tracking continue
             run_dir = Path(ckpt).parent.parent
