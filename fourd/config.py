@@ -513,6 +513,9 @@ def claim_run_dir(output_dir, run_name, pattern: str = "%Y-%m-%d_%H-%M-%S", *, c
     if key in _CLAIMED:
         return _CLAIMED[key]
     parent = Path(str(output_dir)) / str(run_name)
+    base, real = Path(str(output_dir)).resolve(), parent.resolve()
+    if real != base and base not in real.parents:  # a link inside output_dir that leads out of it
+        raise ConfigError("run_name", run_name, f"leads outside output_dir ({parent} is {real})")
     stamp = time.strftime(pattern)
     if create:
         missing = [p for p in [parent, *parent.parents] if not p.exists()]

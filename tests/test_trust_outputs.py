@@ -104,7 +104,7 @@ def test_completion_resumed_with_other_preprocess_settings_is_refused(tiny_check
     first = run_command(compose("evaluate", args), tmp_path / "run1")
     again = run_command(compose("evaluate", args), tmp_path / "run2")  # the same inputs resume
     assert again["iou"] == first["iou"]
-    with pytest.raises(InputError, match=r"other inputs \(inputs.dataset.cache: .*inputs.dataset.preprocess."
+    with pytest.raises(InputError, match=r"other settings \(inputs.dataset.cache: .*inputs.dataset.preprocess."
                                          r"input_noise_std: 0.001 -> 0.05") as err:
         run_command(compose("evaluate", args + ["dataset.preprocess.input_noise_std=0.05"]), tmp_path / "run3")
     assert "\n" not in str(err.value)
@@ -124,7 +124,7 @@ def test_generation_metrics_resumed_after_the_checkpoint_changed_is_refused(tiny
     key = next(k for k in state["state_dict"] if k.startswith("prior."))
     state["state_dict"][key] = state["state_dict"][key] + 1.0  # another model at the same path
     torch.save(state, ckpt)
-    with pytest.raises(InputError, match=r"other inputs \(checkpoint_sha256: "):
+    with pytest.raises(InputError, match=r"other settings \(checkpoint_sha256: "):
         run_command(compose("evaluate", args), tmp_path / "run2")
 
 
@@ -206,7 +206,7 @@ def test_samples_jsonl_has_one_line_per_sample_and_an_interrupted_sample_is_redo
     assert seen == [1] and result["num_kept"] == 1  # only the interrupted sample's batch was generated again
     run_command(_sample_cfg(compose, tiny_checkpoints), run)  # a third run: everything kept, still one line each
     assert len(_lines(run)) == 2 and seen == [1]
-    with pytest.raises(InputError, match=r"holds samples made with other inputs \(num_frames: 3 -> 4\)"):
+    with pytest.raises(InputError, match=r"holds samples made with other settings \(num_frames: 3 -> 4\)"):
         run_command(_sample_cfg(compose, tiny_checkpoints, ["command.num_frames=4"]), run)
 
 

@@ -115,7 +115,7 @@ def test_env_var_payload_through_evaluate_py_leaves_no_folder(tiny_checkpoints, 
     assert secret not in res.stderr + res.stdout
     assert not (tmp_path / "out").exists() or not any((tmp_path / "out").rglob("*"))
     paths, texts = _everything_under(tmp_path)
-    assert not any(secret in p or secret in t for p, t in zip(paths, texts + [""] * len(paths)))
+    assert not any(secret in p for p in paths) and not any(secret in t for t in texts)
 
 
 # ------------------------------------------------------------------------------------------------ stored folders

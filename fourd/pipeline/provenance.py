@@ -66,8 +66,8 @@ def check_settings_file(path, settings: Dict[str, Any], what: str) -> None:
             raise InputError(f"{path}: not a readable settings file ({exc}); use a fresh output folder") from None
         diff = differences(old, settings)
         if diff:
-            raise InputError(f"{path.parent} holds {what} made with other inputs ({'; '.join(diff)}); use a fresh "
-                             "output folder, or the same inputs to resume")
+            raise InputError(f"{path.parent} holds {what} made with other settings ({'; '.join(diff)}); use a fresh "
+                             "output folder, or the same settings to resume")
         return
     write_json(path, settings)
 
