@@ -286,4 +286,4 @@ def check_build(ckpt: Dict[str, Any], source: str) -> None:
     theirs = {k: tuple(v.shape) for k, v in ckpt["state_dict"].items()}
     problem = weights_mismatch(mine, theirs)
     if problem is not None:
-        raise CheckpointError(f"{source}: its weights do not fit the network its config builds ({problem})")
+        raise CheckpointError(f"{source}: its weights do not match the network its config builds ({problem})")

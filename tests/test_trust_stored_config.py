@@ -200,7 +200,7 @@ def test_a_stored_width_is_checked_against_its_weights_before_allocation(tiny_ch
     monkeypatch.setattr(torch.nn.Linear, "__init__", spy)
     for load in (lambda: SDFModule.load_from_checkpoint(big),
                  lambda: Stage1.from_checkpoints(big, tiny_checkpoints["deformation"])):
-        with pytest.raises(CheckpointError, match=r"big.ckpt: its weights do not fit the network its config builds"):
+        with pytest.raises(CheckpointError, match=r"big.ckpt: its weights do not match the network its config"):
             load()
     wide = [b for b in built if b[0] >= 60000]
     assert wide and all(kind == "meta" for _, kind in wide)
@@ -272,7 +272,7 @@ def test_a_stored_config_that_does_not_build_is_one_line(tiny_checkpoints, tmp_p
         "missing_value": (lambda c: c["fourd_config"]["model"]["net"].update(decoder_init="???"),
                           "holds a missing value"),
         "list_for_dict": (lambda c: c["fourd_config"]["model"].update(net=[c["fourd_config"]["model"]["net"]]),
-                          "its weights do not fit"),
+                          "its weights do not match"),
         "state_dict_key": (lambda c: c["state_dict"].pop(next(iter(c["state_dict"]))), "missing 'net."),
     }
     edit, problem = edits[case]
@@ -288,6 +288,6 @@ def test_a_stored_config_that_does_not_build_is_one_line(tiny_checkpoints, tmp_p
 def test_a_stage2_checkpoint_with_a_crafted_stage1_section_is_one_line(tiny_checkpoints, tmp_path):
     bad = _craft(tiny_checkpoints["diffusion"], tmp_path / "s1.ckpt",
                  lambda c: c["stage1"]["sdf"]["config"].update(latent_dim=10**6))
-    with pytest.raises(CheckpointError, match=r"s1.ckpt: its weights do not fit") as err:
+    with pytest.raises(CheckpointError, match=r"s1.ckpt: its weights do not match") as err:
         LatentDiffusionModule.load_from_checkpoint(bad)
     assert "\n" not in str(err.value)

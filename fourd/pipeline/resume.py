@@ -232,7 +232,8 @@ def checkpoint_callback_state(saved: Any, callback, path: str) -> Optional[dict]
         own("best_model_path", saved.get("best_model_path"))
     own("kth_best_model_path", saved.get("kth_best_model_path"))
     if dropped:
-        log.warning("%s: checkpoint-callback paths outside %s dropped (%s)", path, folder, ", ".join(sorted(set(dropped))))
+        log.warning("%s: checkpoint-callback paths outside %s dropped (%s)", path, folder,
+                    ", ".join(sorted(set(dropped))))
     return state
 
 

@@ -243,7 +243,8 @@ def build_callbacks(cfg: DictConfig, run_dir: Path, monitor: str) -> list:
         try:
             callbacks.append(hydra.utils.instantiate(node, **kwargs))
         except Exception as exc:
-            raise ConfigError(f"callbacks.{name}", node._target_, f"could not be built: {exc.__cause__ or exc}") from exc
+            raise ConfigError(f"callbacks.{name}", node._target_,
+                              f"could not be built: {exc.__cause__ or exc}") from exc
     # last.ckpt has a callback of its own: Lightning's save_last only rewrites it when a new best is saved, so a
     # run whose validation metric stopped improving would resume from its best epoch and lose the epochs after it
     callbacks.append(ModelCheckpoint(dirpath=run_dir / "checkpoints", filename="last", monitor=None, save_top_k=1,

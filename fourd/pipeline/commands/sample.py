@@ -175,8 +175,8 @@ def check(cfg) -> None:
     check_export_settings(c)
     check_sampler_overrides(cfg)
     if c.condition is not None and c.condition != "test_split":
-        user_file(c.condition, "command.condition", suffixes=tuple(sorted(set(POINT_CLOUD_EXTENSIONS + MESH_EXTENSIONS))),
-                  max_bytes=user_array_cap(cfg))
+        suffixes = tuple(sorted(set(POINT_CLOUD_EXTENSIONS + MESH_EXTENSIONS)))
+        user_file(c.condition, "command.condition", suffixes=suffixes, max_bytes=user_array_cap(cfg))
 
 
 def _settings(cfg, module, sampler: dict, conditions) -> dict:
