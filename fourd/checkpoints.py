@@ -161,7 +161,7 @@ def regular_file(path, what: str) -> os.stat_result:
     except OSError as exc:
         raise CheckpointError(f"{what}: cannot read it ({exc.strerror or exc})") from None
     if not stat.S_ISREG(info.st_mode):
-        from fourd.data.formats import file_kind
+        from fourd.files import file_kind
 
         raise CheckpointError(f"{what} is {file_kind(info.st_mode)}, not a checkpoint file")
     return info

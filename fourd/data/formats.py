@@ -35,6 +35,7 @@ import numpy as np
 import trimesh
 
 from fourd.data.obj import ObjError, parse_obj
+from fourd.files import file_kind
 
 __all__ = [
     "FormatError",
@@ -177,14 +178,6 @@ def not_regular(path, mode: int) -> str:
     """Why ``path`` of stat mode ``mode`` (its target's, for a link) is refused: "not a regular file (a FIFO)",
     with the link's target when it is a symbolic link."""
     return f"not a regular file ({file_kind(mode)}){link_note(path)}"
-
-
-def file_kind(mode: int) -> str:
-    for test, kind in ((stat.S_ISFIFO, "a FIFO"), (stat.S_ISSOCK, "a socket"), (stat.S_ISCHR, "a character device"),
-                       (stat.S_ISBLK, "a block device"), (stat.S_ISDIR, "a directory")):
-        if test(mode):
-            return kind
-    return "not a regular file"
 
 
 def decoded_bytes(shape, itemsize: int) -> int:

@@ -130,7 +130,7 @@ def user_file(value, key: str, *, suffixes: Sequence[str], max_bytes: int) -> Pa
     import os
     import stat
 
-    from fourd.data.formats import file_kind
+    from fourd.files import file_kind
 
     path = Path(str(value))
     try:
