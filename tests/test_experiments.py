@@ -45,7 +45,7 @@ def test_paper_experiment_settings(compose, experiment, task, model):
 def test_every_referenced_experiment_exists():
     conf = Path(CONF_DIR)
     names = {p.stem for p in (conf / "experiment").glob("*.yaml")}
-    readme = conf.parent / "README.md"
-    for path in list(conf.rglob("*.yaml")) + [readme]:
+    pages = [conf.parent / "README.md", *sorted((conf.parent / "docs").glob("*.md"))]
+    for path in list(conf.rglob("*.yaml")) + pages:
         for ref in re.findall(r"experiment=([A-Za-z0-9_]+)", path.read_text()):
             assert ref in names, f"{path} refers to experiment={ref}, which does not exist"
