@@ -107,7 +107,8 @@ def test_bench_extract_loads_an_sdf_checkpoint_and_its_items(tmp_path):
     torch.manual_seed(0)
     net = SDFNet(**kwargs).eval()
     config = {"model": {"_target_": "fourd.systems.sdf.SDFModule", "net": {"_target_": "fourd.nn.shape.SDFNet",
-                                                                          **kwargs}}}
+                                                                          **kwargs},
+                        "optimizer": {"_target_": "torch.optim.Adam", "_partial_": True}}}
     run = tmp_path / "sdf"
     (run / "checkpoints").mkdir(parents=True)
     torch.save({"fourd_config": config, "state_dict": {f"net.{k}": v for k, v in net.state_dict().items()}},
