@@ -1,8 +1,10 @@
-# The quickstart (`python -m fourd.pipeline.quickstart [key=value ...]`): the whole method on the embedded
-# synthetic dataset at CPU sizes, in one run folder outputs/quickstart/<time>/:
+# The quickstart (`python -m fourd.pipeline.quickstart [key=value ...]`): every stage on the embedded synthetic
+# dataset at CPU sizes, with the closed-form keyframe motion code, not the paper's (docs/fidelity.md), in one run
+# folder outputs/quickstart/<time>/:
 #   preprocess -> stage 1a (SDF) -> stage 1b (deformation) -> stage 2 (latent diffusion)
-#   -> unconditional samples (GLB / OBJ / .anime / npz, PNG strip, GIF)
-#   -> stage 2 conditioned on point clouds -> samples beside their condition points -> a retargeting example.
+#   -> unconditional samples (GLB, rigged GLB, OBJ, .anime, npz, PNG strip, GIF)
+#   -> stage 2 conditioned on point clouds -> samples beside their condition points -> a retargeting example
+#   -> index.html, the run's gallery.
 # Each stage is an ordinary train.py run, composed from conf/train.yaml with the overrides below
 # (`python train.py experiment=quickstart_sdf` trains the same SDF stage by hand).
 output_dir: outputs

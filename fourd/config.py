@@ -150,7 +150,7 @@ class GenerateConfig:
     overrides: Dict[str, Any] = field(default_factory=dict)
 
 
-#: dataset.format -> the layout under data_dir it reads (said in errors and the README)
+#: dataset.format -> the layout under data_dir it reads (said in errors; the datasets table of docs/data.md)
 DATASET_LAYOUTS = {
     "anime": "<data_dir>/<subset>/<id>_<action>/<id>_<action>.anime (DeformingThings4D; subsets such as animals/, "
              "humanoids/; every *.anime below data_dir when dataset.subsets is null)",

@@ -1,7 +1,7 @@
 """The Khronos glTF validator (npm ``gltf-validator``) run through node, for tests; ``None`` where it is absent.
 
-Looked for in ``NODE_PATH``, ``<venv>/node/node_modules`` (where ``.ci/run`` installs it:
-``npm install --prefix .venv/node gltf-validator``) and npm's global root.
+Looked for in ``NODE_PATH``, ``<venv>/node/node_modules`` (where docs/export.md installs it:
+``npm install --prefix .venv/node gltf-validator``; ``.ci/run`` does not) and npm's global root.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
-# 4D point-cloud-sequence completion (paper Table 2; Occupancy Flow / CaDeX protocol) with checkpoints trained
-# with task=completion:  python evaluate.py command=completion command.sdf=<run> command.deformation=<run> \
-#                          dataset=synthetic_humans task=completion
+# 4D point-cloud-sequence completion (paper Sec. 4.5, Table 2; fourd's own SDF + skinning pipeline, not CaDeX:
+# docs/fidelity.md) with checkpoints trained with task=completion:
+#   python evaluate.py command=completion command.sdf=<run> command.deformation=<run> dataset=synthetic_humans
 # Writes items.jsonl (per item, as they finish), metrics.json, table2.md, previews/ and tensorboard/ to command.out.
 name: completion
 sdf: ???              # stage-1 SDF run folder or .ckpt (trained with task=completion)

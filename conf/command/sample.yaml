@@ -1,4 +1,4 @@
-# Generate 4D shapes from a stage-2 checkpoint (paper Sec. 3.3): unconditional, or conditioned on point clouds
+# Generate 4D shapes from a stage-2 checkpoint (paper Sec. 3.2, Eq. 6): unconditional, or conditioned on point clouds
 # when the checkpoint was trained with task=pointcloud_conditional (the checkpoint decides).
 name: sample
 checkpoint: ???           # diffusion run folder (its checkpoints/best-*.ckpt, else last.ckpt) or a .ckpt file

@@ -2,7 +2,7 @@
 # and 'faces'). Point data_dir at their folder. 4D completion as in Occupancy Flow / CaDeX: 17-frame windows,
 # 300 points per frame (the same surface points in every frame) with small Gaussian noise, 100,000 uniform
 # occupancy points per frame for IoU. Their split: `dataset.split.lists=/data/Humans/D-FAUST` (the folder with
-# train.lst / val.lst / test.lst); without it, a seeded split by subject. docs/data.md lists the differences.
+# train.lst / val.lst / test.lst); without it, a seeded split by subject. docs/fidelity.md lists the differences.
 name: dfaust
 format: dfaust
 data_dir: ${oc.env:DFAUST_ROOT,data/D-FAUST}

@@ -1,7 +1,7 @@
 # @package _global_
-# 4D completion on D-FAUST registrations (paper Table 2; Occupancy Flow / CaDeX's data protocol, completed by fourd's
-# own SDF + skinning pipeline, not the paper's CaDeX backbone: see docs/fidelity.md):
+# 4D completion on D-FAUST registrations (paper Sec. 4.5, Table 2), with the data protocol of Occupancy Flow and CaDeX:
 # 17-frame windows of 300 noisy tracked points (std 0.001), IoU on 100,000 uniform points per frame.
+# fourd completes them with its own SDF + skinning pipeline, not the paper's CaDeX backbone (docs/fidelity.md).
 # Optimisation: the paper's stage-1 settings from conf/model/*.yaml (Adam, batch 4, lr 1e-4 halved every
 # 125 epochs, 2,000 epochs). Train both stage-1 representations with the completion inputs:
 #   python train.py experiment=dfaust_completion model=sdf dataset.data_dir=/data/D-FAUST

@@ -1,5 +1,5 @@
 # @package _global_
-# Point-cloud-conditional 4D generation on DeformingThings4D animals (paper Sec. 4.2): the diffusion prior is
+# Point-cloud-conditional 4D generation on DeformingThings4D animals (paper Sec. 4.3): the diffusion prior is
 # conditioned on 2,048 surface points of each sequence's first frame; data, split and optimisation as in
 # experiment=dt4d_unconditional (the stage-1 runs can be shared: only the diffusion stage differs).
 #   python train.py experiment=dt4d_pointcloud_conditional model=diffusion dataset.data_dir=/data/DeformingThings4D \

@@ -1,5 +1,5 @@
 # @package _global_
-# Unconditional 4D generation on DeformingThings4D animals (paper Table 1, Sec. 4.1): 1,772 animal sequences,
+# Unconditional 4D generation on DeformingThings4D animals (paper Sec. 4.2, Table 1): 1,772 animal sequences,
 # 16 frames sampled evenly, 4,096 vertices, seeded 80/5/15 split; the paper's network sizes and optimisation
 # are the defaults of conf/model/*.yaml (SDF and deformation: Adam, batch 4, lr 1e-4 halved every 125 epochs,
 # 2,000 epochs, K = 40 parts; diffusion: Adam, batch 16, lr 1e-5, 4,000 epochs). Three runs:

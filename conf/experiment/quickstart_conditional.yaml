@@ -6,7 +6,7 @@ defaults:
   - override /task: pointcloud_conditional
 model:
   prior:
-    layout: single             # the paper's one latent token: half the cost of the tokenised layout
+    layout: single             # the paper's one latent token: cheaper than the tokenised layout (docs/options.md)
 trainer:
   max_epochs: 50               # the point-cloud encoder makes every step far dearer
   val_every_n_epochs: 25
