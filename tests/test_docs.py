@@ -1,9 +1,11 @@
 """README.md and docs/*.md: the README is a user's page that starts with the two commands, every relative link and
-anchor resolves, every `evaluate.py` command named exists, and no page speaks of sessions or issues."""
+anchor resolves, every `evaluate.py` command named exists, every `train.py` / `evaluate.py` line composes, and no
+page speaks of sessions or issues."""
 
 from __future__ import annotations
 
 import re
+import shlex
 from pathlib import Path
 
 import pytest
@@ -97,3 +99,48 @@ def test_every_named_evaluate_command_exists(page):
 def test_pages_speak_of_the_project_alone(page):
     found = re.findall(r"(?i)\b(?:sessions? [0-9]+|issues? [0-9]+|this\s+session)\b", page.read_text())
     assert not found, f"{page.name} speaks of {sorted(set(found))}: cite a commit and a date instead"
+
+
+def command_lines(page: Path) -> list[str]:
+    """Every ``python train.py ...`` and ``python evaluate.py ...`` line of a page's code blocks, with its
+    continuation lines joined."""
+    found, fenced, joined = [], False, ""
+    for line in page.read_text().splitlines():
+        text = line.strip()
+        if text.startswith("```"):
+            fenced, joined = not fenced, ""
+            continue
+        if not fenced:
+            continue
+        joined += " " + text
+        if joined.endswith("\\"):
+            joined = joined[:-1]
+            continue
+        if re.match(r"python (train|evaluate)\.py\b", joined.strip()):
+            found.append(" ".join(joined.split()))
+        joined = ""
+    return found
+
+
+def test_command_lines_are_found_with_their_continuations(tmp_path):
+    page = tmp_path / "page.md"
+    page.write_text("text python train.py a=1\n```bash\npython train.py model=sdf \\\n    seed=3  # note\n"
+                    "python -m fourd.pipeline.quickstart\npython evaluate.py command=encode\n```\n")
+    assert command_lines(page) == ["python train.py model=sdf seed=3 # note", "python evaluate.py command=encode"]
+
+
+@pytest.mark.parametrize("page", PAGES, ids=lambda p: p.name)
+def test_every_train_and_evaluate_line_composes(page, compose):
+    """Each command line a page shows composes with Hydra as written (placeholders such as ``<sdf run>`` read as a
+    path): a key the configs do not have, or a group option that does not exist, fails here."""
+    failed = []
+    for line in command_lines(page):
+        words = shlex.split(re.sub(r"<[^>]*>", "placeholder", line), comments=True)
+        overrides = words[2:]
+        if "-m" in overrides:  # a sweep: Hydra composes its jobs one at a time
+            continue
+        try:
+            compose("train" if words[1] == "train.py" else "evaluate", overrides)
+        except Exception as exc:  # noqa: BLE001 - every failure is reported with its line
+            failed.append(f"{line}: {type(exc).__name__}: {str(exc).splitlines()[0]}")
+    assert not failed, f"{page.name}: " + "; ".join(failed)
