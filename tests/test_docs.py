@@ -122,6 +122,46 @@ def command_lines(page: Path) -> list[str]:
     return found
 
 
+def conf_example_lines(path: Path) -> list[str]:
+    """The example command lines of a config file's comments (``#   python train.py ...``, indented under the
+    ``#``), with their continuation lines joined."""
+    found, joined = [], ""
+    for line in path.read_text().splitlines():
+        text = line.strip()
+        if not text.startswith("#"):
+            joined = ""
+            continue
+        body = text[1:].strip()
+        if joined:
+            joined += " " + body
+        elif re.match(r"#\s{2,}python (train|evaluate)\.py\b", text):
+            joined = body
+        else:
+            continue
+        if joined.endswith("\\"):
+            joined = joined[:-1]
+            continue
+        found.append(" ".join(joined.split()))
+        joined = ""
+    return found
+
+
+def compose_failures(lines, compose) -> list[str]:
+    """The lines of ``lines`` that Hydra does not compose as written (placeholders such as ``<sdf run>`` read as a
+    path), each with its error; sweeps (``-m``) are skipped, since Hydra composes their jobs one at a time."""
+    failed = []
+    for line in lines:
+        words = shlex.split(re.sub(r"<[^>]*>", "placeholder", line), comments=True)
+        overrides = words[2:]
+        if "-m" in overrides:
+            continue
+        try:
+            compose("train" if words[1] == "train.py" else "evaluate", overrides)
+        except Exception as exc:  # noqa: BLE001 - every failure is reported with its line
+            failed.append(f"{line}: {type(exc).__name__}: {str(exc).splitlines()[0]}")
+    return failed
+
+
 def test_command_lines_are_found_with_their_continuations(tmp_path):
     page = tmp_path / "page.md"
     page.write_text("text python train.py a=1\n```bash\npython train.py model=sdf \\\n    seed=3  # note\n"
@@ -131,16 +171,18 @@ def test_command_lines_are_found_with_their_continuations(tmp_path):
 
 @pytest.mark.parametrize("page", PAGES, ids=lambda p: p.name)
 def test_every_train_and_evaluate_line_composes(page, compose):
-    """Each command line a page shows composes with Hydra as written (placeholders such as ``<sdf run>`` read as a
-    path): a key the configs do not have, or a group option that does not exist, fails here."""
-    failed = []
-    for line in command_lines(page):
-        words = shlex.split(re.sub(r"<[^>]*>", "placeholder", line), comments=True)
-        overrides = words[2:]
-        if "-m" in overrides:  # a sweep: Hydra composes its jobs one at a time
-            continue
-        try:
-            compose("train" if words[1] == "train.py" else "evaluate", overrides)
-        except Exception as exc:  # noqa: BLE001 - every failure is reported with its line
-            failed.append(f"{line}: {type(exc).__name__}: {str(exc).splitlines()[0]}")
+    """Each command line a page shows composes with Hydra as written: a key the configs do not have, or a group
+    option that does not exist, fails here."""
+    failed = compose_failures(command_lines(page), compose)
     assert not failed, f"{page.name}: " + "; ".join(failed)
+
+
+def test_every_example_in_a_config_comment_composes(compose, tmp_path):
+    example = tmp_path / "example.yaml"
+    example.write_text("# Root:  python train.py model=sdf\n#   python evaluate.py command=encode \\\n"
+                       "#       command.sdf=<run>\nname: x  # python train.py model=nothing\n")
+    assert conf_example_lines(example) == ["python evaluate.py command=encode command.sdf=<run>"]
+    lines = [line for path in sorted(Path(CONF_DIR).rglob("*.yaml")) for line in conf_example_lines(path)]
+    assert len(lines) >= 8
+    failed = compose_failures(lines, compose)
+    assert not failed, "; ".join(failed)
