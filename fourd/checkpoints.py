@@ -28,7 +28,8 @@ from typing import Any, Dict, Iterable, Optional
 
 import torch
 
-from fourd.config import ConfigError, InputError, LimitsConfig, check_network_sizes
+from fourd.config import CheckpointError, ConfigError, LimitsConfig, check_network_sizes
+from fourd.upgrade import upgrade_checkpoint
 
 __all__ = ["ALLOWED_TARGETS", "CheckpointError", "allow_target", "check_targets", "instantiate", "read_checkpoint",
            "checkpoint_file", "file_sha256", "set_checkpoint_limit", "unpacked_size", "weights_mismatch"]
@@ -56,11 +57,6 @@ ALLOWED_TARGETS = {
     "torch.optim.lr_scheduler.OneCycleLR",
     "torch.optim.lr_scheduler.LinearLR",
 }
-
-
-class CheckpointError(InputError):
-    """A checkpoint (or a config read from a file) that fourd refuses: unreadable, foreign, unsafe or mismatched.
-    The message names the file and what is wrong."""
 
 
 #: the unpacked size (bytes) above which a checkpoint is refused unread; `set_checkpoint_limit` sets it from the
@@ -192,7 +188,8 @@ def read_checkpoint(path, *, map_location="cpu", expected_target: Optional[str] 
     ``limits.checkpoint_gib``; a dict with ``state_dict`` (tensors) and ``fourd_config``, every section of which
     names only allowed targets and holds no interpolation; network sizes that are positive integers; weights whose
     names and shapes are those of the system its config builds (built first on the ``meta`` device, allocating
-    nothing). ``expected_target``: the class its ``model._target_`` must name. Anything else is a one-line
+    nothing). A checkpoint of an earlier layout is translated (`fourd.upgrade`) after its targets are checked and
+    before it is built. ``expected_target``: the class its ``model._target_`` must name. Anything else is a one-line
     `CheckpointError` naming the file."""
     path = Path(path)
     try:
@@ -232,6 +229,12 @@ def read_checkpoint(path, *, map_location="cpu", expected_target: Optional[str] 
         raise CheckpointError(f"{path}: its stage1 section is a {type(stage1).__name__}, not a mapping")
     for key, section in (stage1 or {}).items():  # network configs, provenance, the dataset each was trained on
         check_targets(section, f"{path} (stage1.{key})")
+    upgraded = upgrade_checkpoint(ckpt, str(path))  # an earlier layout, translated before anything is built from it
+    if upgraded is not ckpt:
+        ckpt, model, stage1 = upgraded, upgraded["fourd_config"]["model"], upgraded.get("stage1")
+        check_targets(model, f"{path} (model, upgraded)")
+        for key, section in (stage1 or {}).items():
+            check_targets(section, f"{path} (stage1.{key}, upgraded)")
     if expected_target is not None and model["_target_"] != expected_target:
         raise CheckpointError(f"{path}: holds a {model['_target_'].rsplit('.', 1)[-1]}, expected a "
                               f"{expected_target.rsplit('.', 1)[-1]}")

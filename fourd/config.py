@@ -20,6 +20,11 @@ class InputError(ValueError):
     or the file and what is wrong, as one line and exit non-zero, without a traceback."""
 
 
+class CheckpointError(InputError):
+    """A checkpoint (or a config read from a file) that fourd refuses: unreadable, foreign, unsafe or mismatched.
+    The message names the file and what is wrong."""
+
+
 class ConfigError(InputError):
     """A config value is out of range; ``key`` is its dotted name (``dataset.preprocess.num_frames``)."""
 

@@ -24,7 +24,6 @@ from torch import Tensor, nn
 from fourd.checkpoints import CheckpointError, checkpoint_file, file_sha256, instantiate, read_checkpoint
 from fourd.data.formats import MeshSequence
 from fourd.nn.skinning import Rig
-from fourd.upgrade import upgrade_checkpoint
 
 __all__ = ["Stage1", "Decoded", "STAGE1_SYSTEMS"]
 
@@ -74,7 +73,7 @@ class Stage1(nn.Module):
                 nets[key] = None
                 continue
             file = checkpoint_file(path, prefer=prefer)
-            ckpt = upgrade_checkpoint(read_checkpoint(file, expected_target=STAGE1_SYSTEMS[key]), str(file))
+            ckpt = read_checkpoint(file, expected_target=STAGE1_SYSTEMS[key])
             model = ckpt["fourd_config"]["model"]
             net = instantiate(model["net"], f"{file} (model.net)")
             state = {k[len("net."):]: v for k, v in ckpt["state_dict"].items() if k.startswith("net.")}

@@ -15,7 +15,7 @@ from __future__ import annotations
 import copy
 from typing import Any, Dict, Optional
 
-from fourd.checkpoints import CheckpointError
+from fourd.config import CheckpointError
 
 __all__ = ["upgrade_checkpoint", "upgrade_net"]
 

@@ -65,7 +65,7 @@ def runs(tiny_checkpoints, surface_checkpoints, tmp_path_factory):  # noqa: F811
     out["conditional"] = root / "conditional"
     run_command(_compose(["command=sample", f"command.checkpoint={surface_checkpoints['diffusion']}",
                           "command.num_samples=2", "command.batch_size=2", "command.num_frames=5",
-                          "command.formats=[glb,rigged_glb,npz]"] + SMALL), root / "sample")
+                          "command.formats=[glb,rigged_glb,npz]"] + SMALL + data), root / "sample")
     out["sample"] = root / "sample"
     mesh, _, _ = user_mesh(root)
     # through evaluate.py itself, as a user runs it: the run folder then records its config (.hydra/config.yaml),
@@ -82,7 +82,7 @@ def runs(tiny_checkpoints, surface_checkpoints, tmp_path_factory):  # noqa: F811
     run_command(_compose(["command=generation_metrics", f"command.checkpoint={surface_checkpoints['diffusion']}",
                           "command.num_points=64", "command.resolution=16", "command.multiple=3.0",
                           "command.sample_batch_size=3", "command.progress=false", "command.sampler.steps=2",
-                          "command.memorisation_previews=1"]), root / "generation")
+                          "command.memorisation_previews=1"] + data), root / "generation")
     out["generation"] = root / "generation"
     return out
 

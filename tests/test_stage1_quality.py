@@ -61,7 +61,8 @@ def test_command_measures_a_checkpoint_pair(compose, tiny_checkpoints, tmp_path)
 
     over = ["command=stage1_quality", f"command.sdf={tiny_checkpoints['sdf']}",
             f"command.deformation={tiny_checkpoints['deformation']}", "command.count=2", "command.resolution=16",
-            "command.chamfer_points=500", "command.pick=spread"]
+            "command.chamfer_points=500", "command.pick=spread"] + [
+                o for o in tiny_checkpoints["base"] if o.startswith("dataset")]
     out = run_command(compose("evaluate", over), tmp_path / "run")
     row = json.loads((tmp_path / "run" / "stage1_quality.json").read_text())
     table = (tmp_path / "run" / "stage1_quality.md").read_text()

@@ -11,7 +11,6 @@ import lightning as L
 import torch
 
 from fourd.checkpoints import CheckpointError, checkpoint_file, instantiate, read_checkpoint
-from fourd.upgrade import upgrade_checkpoint
 
 
 class NonFiniteLossError(RuntimeError):
@@ -72,7 +71,7 @@ class BaseModule(L.LightningModule):
         file."""
         file = checkpoint_file(checkpoint_path, prefer=prefer)
         expected = None if cls is BaseModule else f"{cls.__module__}.{cls.__qualname__}"
-        ckpt = upgrade_checkpoint(read_checkpoint(file, map_location=map_location, expected_target=expected), str(file))
+        ckpt = read_checkpoint(file, map_location=map_location, expected_target=expected)
         config = ckpt["fourd_config"]
         module = instantiate(config["model"], f"{file} (model)", **cls_of(config).checkpoint_objects(ckpt, str(file)))
         try:
