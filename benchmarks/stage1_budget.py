@@ -94,20 +94,37 @@ class Budget(L.Callback):
 TRAINING_CALLBACKS = ("fourd.callbacks.bypass.BypassSchedule",)
 
 
-def train_stage(cfg, dm, *, seconds: float, clock: str, max_steps: int = -1):
-    """Build the stage's module from ``cfg`` and train it for the budget, with the config's training schedules
-    (`TRAINING_CALLBACKS`); returns (module, info)."""
+def scale_schedule(cfg, scale: float) -> None:
+    """``scale`` times the stage's epochs, with its schedule stretched to match: the learning-rate steps and the
+    SDF's bypass epochs (in place on ``cfg``)."""
+    cfg.trainer.max_epochs = max(1, int(round(cfg.trainer.max_epochs * scale)))
+    if cfg.model.get("scheduler") is not None and "step_size" in cfg.model.scheduler:
+        cfg.model.scheduler.step_size = max(1, int(round(cfg.model.scheduler.step_size * scale)))
+    bypass = (cfg.get("callbacks") or {}).get("sdf_bypass")
+    if bypass is not None:
+        bypass.epochs = max(1, int(round(bypass.epochs * scale)))
+
+
+def train_stage(cfg, dm, *, seconds: float, clock: str, max_steps: int = -1, max_epochs: int = -1,
+                save: Path = None):
+    """Build the stage's module from ``cfg`` and train it for the budget (or ``max_epochs``), with the config's
+    training schedules (`TRAINING_CALLBACKS`); ``save``: write the trained checkpoint there (readable by
+    ``evaluate.py`` and stage 2). Returns (module, info)."""
     L.seed_everything(int(cfg.seed), workers=True)
     module = hydra.utils.instantiate(cfg.model)
+    module.set_run_config(OmegaConf.to_container(cfg, resolve=True))
     budget = Budget(seconds, clock)
     schedules = [hydra.utils.instantiate(node) for node in (cfg.get("callbacks") or {}).values()
                  if node is not None and node.get("_target_") in TRAINING_CALLBACKS]
-    trainer = L.Trainer(accelerator="cpu", devices=1, precision=cfg.hardware.precision, max_epochs=-1,
+    trainer = L.Trainer(accelerator="cpu", devices=1, precision=cfg.hardware.precision, max_epochs=max_epochs,
                         max_steps=max_steps, limit_val_batches=0, num_sanity_val_steps=0, logger=False,
                         enable_checkpointing=False, enable_progress_bar=False, enable_model_summary=False,
                         gradient_clip_val=cfg.trainer.gradient_clip_val, callbacks=[budget, *schedules])
     wall0 = time.perf_counter()
     trainer.fit(module, datamodule=dm)
+    if save is not None:
+        save.parent.mkdir(parents=True, exist_ok=True)
+        trainer.save_checkpoint(save)
     module.eval().requires_grad_(False)
     info = {"steps": int(trainer.global_step), "epochs": int(trainer.current_epoch),
             "budget_clock_s": round(budget.spent(), 1), "wall_s": round(time.perf_counter() - wall0, 1)}
@@ -222,11 +239,23 @@ def main() -> None:
                          "--stages stage (\"\" is the quickstart's), profiled in turn for --rounds rounds; prints "
                          "each variant's median ms per step and its ratio to the first")
     ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--scale", type=float, default=None,
+                    help="train each stage for this many times its config's epochs, the learning-rate steps and the "
+                         "bypass epochs stretched with it, instead of a --minutes budget")
+    ap.add_argument("--item-sets", nargs="+", default=None, metavar="SPLIT:PICK:N",
+                    help="measure these item sets (e.g. test:first:12 test:spread:16 train:spread:16) instead of "
+                         "--items / --pick on the test split; one result line per set")
+    ap.add_argument("--save", type=Path, default=None, help="keep each trained checkpoint in this folder")
     args = ap.parse_args()
     for name in ("lightning", "lightning.pytorch", "lightning.fabric"):
         logging.getLogger(name).setLevel(logging.ERROR)
 
     configs = {s: quickstart_config(s, getattr(args, s)) for s in args.stages}
+    if args.scale is not None:
+        for cfg in configs.values():
+            scale_schedule(cfg, args.scale)
+    item_sets = [(part, pick, int(n)) for part, pick, n in (x.split(":") for x in args.item_sets or
+                                                             [f"test:{args.pick}:{args.items}"])]
     threads = args.threads or int(next(iter(configs.values())).hardware.threads or torch.get_num_threads())
     torch.set_num_threads(threads)
     torch.set_flush_denormal(bool(next(iter(configs.values())).hardware.flush_denormal))
@@ -239,33 +268,39 @@ def main() -> None:
             prof = profile_steps(stage, cfg, datamodule(cfg, cfg.dataset.split.group_by, 0), args.profile_steps,
                                  args.clock)
             print(json.dumps({"profile": stage, f"{args.clock}_ms_per_step": prof}), flush=True)
-    results = {s: [] for s in args.splits}
+    results = {}
     for split in args.splits:
         for seed in args.seeds:
-            row = {"split": split, "seed": seed, "sdf_overrides": args.sdf, "deformation_overrides": args.deformation,
-                   "minutes": args.minutes, "clock": args.clock}
+            rows = [{"split": split, "seed": seed, "items_from": f"{part}:{pick}:{n}", "scale": args.scale,
+                     "sdf_overrides": args.sdf, "deformation_overrides": args.deformation,
+                     "minutes": None if args.scale else args.minutes, "clock": args.clock}
+                    for part, pick, n in item_sets]
             for stage, base in configs.items():
                 cfg = copy.deepcopy(base)
                 cfg.seed = seed
                 dm = datamodule(cfg, split, seed)
                 minutes = args.minutes_deformation if stage == "deformation" and args.minutes_deformation else args.minutes
-                module, info = train_stage(cfg, dm, seconds=60 * minutes, clock=args.clock,
-                                           max_steps=args.max_steps)
-                row[f"{stage}_steps"] = info["steps"]
-                row[f"{stage}_train"] = info
-                test = dm.dataset("test")
-                items = pick_items(test, args.items, args.pick)
-                row["items"] = len(items)
-                if stage == "sdf":
-                    row.update(evaluate_sdf(module.net, test, items, resolution=args.resolution,
-                                            points=args.chamfer_points))
-                else:
-                    row.update(evaluate_deformation(module.net, test, items, in_place=args.in_place))
-            results[split].append(row)
-            print(json.dumps({k: v for k, v in row.items() if not k.endswith("_items")}), flush=True)
-            if args.json is not None:
-                with open(args.json, "a") as fh:
-                    fh.write(json.dumps(row) + "\n")
+                save = None if args.save is None else args.save / f"{stage}_{split}_seed{seed}.ckpt"
+                module, info = train_stage(cfg, dm, seconds=float("inf") if args.scale else 60 * minutes,
+                                           clock=args.clock, max_steps=args.max_steps,
+                                           max_epochs=int(cfg.trainer.max_epochs) if args.scale else -1, save=save)
+                for row, (part, pick, n) in zip(rows, item_sets):
+                    ds = dm.dataset(part)
+                    items = pick_items(ds, n, pick)
+                    row[f"{stage}_steps"] = info["steps"]
+                    row[f"{stage}_train"] = {**info, "checkpoint": None if save is None else str(save)}
+                    row["items"] = len(items)
+                    if stage == "sdf":
+                        row.update(evaluate_sdf(module.net, ds, items, resolution=args.resolution,
+                                                points=args.chamfer_points))
+                    else:
+                        row.update(evaluate_deformation(module.net, ds, items, in_place=args.in_place))
+            for row in rows:
+                results.setdefault(f"{split} {row['items_from']}", []).append(row)
+                print(json.dumps({k: v for k, v in row.items() if not k.endswith("_items")}), flush=True)
+                if args.json is not None:
+                    with open(args.json, "a") as fh:
+                        fh.write(json.dumps(row) + "\n")
     print(format_table(results, f"{len(args.seeds)} seeds"))
 
 

@@ -5,6 +5,9 @@
 _target_: fourd.nn.motion.learned.LearnedMotion
 _partial_: true            # completed by DeformationNet with its tri-plane encoder settings
 latent_dim: 64             # D, motion feature per part
+reads: planes              # what the GRU reads per part and frame: planes (the paper: the frame's tri-plane features at
+                           # the rest centres) | poses (the part's Kabsch pose in that frame; fourd/nn/motion/learned.py)
+pose_sweeps: 0             # reads=poses only: refitting passes of the poses (fourd/ops/parts.py refine_part_motion)
 gru_layers: 1
 center_input: true         # the GRU also reads the part centres (false: the paper's GRU; see docs/fidelity.md)
 decoder_layers: 9

@@ -12,9 +12,11 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from fourd.ops.rotations import quaternion_to_matrix
 from fourd.ops.shapes import check_shape
 
-__all__ = ["weighted_part_mean", "part_rigid_motion", "refine_part_motion", "nearest_rotation"]
+__all__ = ["weighted_part_mean", "part_rigid_motion", "refine_part_motion", "nearest_rotation", "part_poses",
+           "part_pose_distance"]
 
 
 def weighted_part_mean(values: Tensor, weights: Tensor, *, eps: float = 1e-8) -> Tensor:
@@ -158,3 +160,53 @@ def refine_part_motion(points: Tensor, weights: Tensor, motion: Tensor, *, sweep
         disp = affine[..., 3] + torch.einsum("btkij,bkj->btki", rot, centers) - centers[:, None]
         out = torch.cat([disp, rot.reshape(b, t, k_parts, 9)], dim=-1)
     return out.to(motion.dtype)
+
+
+def part_poses(points: Tensor, weights: Tensor, *, sweeps: int = 0) -> Tensor:
+    """Every part's rigid pose from frame 0 in every frame: its weighted Kabsch motion (`part_rigid_motion`),
+    refitted to the blend by ``sweeps`` passes of `refine_part_motion` (0: each part's own fit). No gradient.
+
+    Args:
+        points: (B, T, N, 3) float point tracks; frame 0 is the rest pose.
+        weights: (B, N, K) float skinning weights of the points (rows summing to one).
+        sweeps: refitting passes.
+    Returns:
+        (B, T, K, 12) float ``[d (3), vec(R) (9, row-major)]``: the part moves ``x -> R (x - c_k) + c_k + d`` about
+        its rest centre c_k (the weighted centroid of frame 0).
+    """
+    return refine_part_motion(points, weights, part_rigid_motion(points, weights), sweeps=sweeps)
+
+
+def part_pose_distance(rest: Tensor, weights: Tensor, centers: Tensor, transforms: Tensor, poses: Tensor) -> Tensor:
+    """How far each part's transform moves the rest points from where a reference pose of that part moves them,
+    unblended and weighted by the skinning weights:
+
+        mean over (B, T, N) of  sum_k W_nk | (R(q_k^t)(x_n - c_k) + t_k^t) - (P_k^t (x_n - c_k) + c_k + d_k^t) |
+
+    0 exactly when every part with weight on a point has the reference pose. It teaches a learned motion code the
+    closed-form poses (`part_poses`) part by part, where the correspondence loss reaches each part only through
+    the blend.
+
+    Args:
+        rest: (B, N, 3) float rest points x.
+        weights: (B, N, K) float skinning weights.
+        centers: (B, K, 3) float part centres c_k.
+        transforms: (B, T, K, 7) float ``[t, q]`` (unit quaternions, w first), as the motion codes return them.
+        poses: (B, T, K, 12) float ``[d, vec(P)]`` (`part_poses`' layout).
+    Returns:
+        scalar.
+    """
+    sizes: dict = {}
+    check_shape("rest", rest, ("B", "N", 3), sizes, floating=True)
+    check_shape("weights", weights, ("B", "N", "K"), sizes, floating=True)
+    check_shape("centers", centers, ("B", "K", 3), sizes, floating=True)
+    check_shape("transforms", transforms, ("B", "T", "K", 7), sizes, floating=True)
+    check_shape("poses", poses, ("B", "T", "K", 12), sizes, floating=True)
+    b, t, k, _ = poses.shape
+    local = rest[:, :, None] - centers[:, None]  # (B, N, K, 3)
+    rot_pred = quaternion_to_matrix(transforms[..., 3:])  # (B, T, K, 3, 3)
+    rot_ref = poses[..., 3:].reshape(b, t, k, 3, 3)
+    # the two placements differ by (R - P)(x - c) + (t - c - d)
+    shift = transforms[..., :3] - centers[:, None] - poses[..., :3]  # (B, T, K, 3)
+    diff = torch.einsum("btkij,bnkj->btnki", rot_pred - rot_ref, local) + shift[:, :, None]  # (B, T, N, K, 3)
+    return (diff.norm(dim=-1) * weights[:, None]).sum(-1).mean()

@@ -9,6 +9,7 @@ import torch
 
 from fourd.nn.deformation import DeformationNet, correspondence_distances
 from fourd.ops.augment import apply_linear, check_probability, random_mirror
+from fourd.ops.parts import part_pose_distance, part_poses
 from fourd.systems.base import BaseModule
 
 
@@ -36,13 +37,20 @@ class DeformationModule(BaseModule):
         augment_mirror: in training, the probability that a sequence is replaced by its left-right mirror image
             (x -> -x in the normalised frame, every frame and the motion points with it; `fourd.ops.augment`).
             0 = off, the paper.
+        teacher_weight: weight of the keyframe poses as a teacher of a learned motion code: each part's transform
+            is pulled towards the closed-form pose of that part in that frame (its weighted Kabsch motion refitted
+            to the blend by ``teacher_sweeps`` passes, `fourd.ops.parts.part_poses`), measured as
+            `fourd.ops.parts.part_pose_distance` on the rest vertices. The poses and the distance hold the rig fixed,
+            so the term teaches the motion code (it reaches the rig only through what the code reads of it: the
+            part centres with ``center_input``, the planes sampled at them); 0: off, the paper's plain Eq. 4.
+        teacher_sweeps: `fourd.ops.parts.refine_part_motion` passes of the teacher's poses.
     """
 
     monitor = "val/correspondence"
 
     def __init__(self, net: DeformationNet, *, optimizer: Callable, scheduler: Optional[Callable] = None,
                  norm_order: float = 2, usage_weight: float = 0.0, input_key: str = "vertices",
-                 augment_mirror: float = 0.0):
+                 augment_mirror: float = 0.0, teacher_weight: float = 0.0, teacher_sweeps: int = 2):
         super().__init__(optimizer=optimizer, scheduler=scheduler)
         self.net = net
         self.norm_order = norm_order
@@ -53,6 +61,14 @@ class DeformationModule(BaseModule):
             raise ValueError(f"model.input_key must be 'vertices' or 'input_points', got {input_key!r}")
         self.input_key = input_key
         self.augment_mirror = check_probability(augment_mirror, "model.augment_mirror")
+        if teacher_weight < 0:
+            raise ValueError(f"model.teacher_weight must be >= 0, got {teacher_weight}")
+        if teacher_weight > 0 and not any(p.requires_grad for p in net.motion.parameters()):
+            raise ValueError(f"model.teacher_weight > 0 teaches a learned motion code; "
+                             f"{type(net.motion).__name__} learns nothing")
+        if teacher_sweeps < 0:
+            raise ValueError(f"model.teacher_sweeps must be >= 0, got {teacher_sweeps}")
+        self.teacher_weight, self.teacher_sweeps = float(teacher_weight), int(teacher_sweeps)
 
     def augmented(self, batch: Dict[str, torch.Tensor]) -> Dict[str, torch.Tensor]:
         """In training with ``augment_mirror``: a copy of the batch whose vertex tracks (and motion points) are each
@@ -83,8 +99,21 @@ class DeformationModule(BaseModule):
         if self.usage_weight > 0:
             parts["usage_kl"] = part_usage_kl(out["weights"])
             loss = loss + self.usage_weight * parts["usage_kl"]
+        if self.teacher_weight > 0:
+            parts["teacher"] = self.teacher_distance(batch["vertices"], out)
+            loss = loss + self.teacher_weight * parts["teacher"]
         parts["loss"] = loss
         return parts, out
+
+    def teacher_distance(self, vertices: torch.Tensor, out: Dict[str, torch.Tensor]) -> torch.Tensor:
+        """`part_pose_distance` of the predicted transforms from the closed-form poses of the tracks ``vertices``
+        (B, T, N, 3), both about the rig of frame 0 (held fixed here)."""
+        weights, centers = out["weights"].detach(), out["centers"].detach()
+        poses = part_poses(vertices, weights, sweeps=self.teacher_sweeps)
+        transforms = out["transforms"]
+        # the codes give the translation as c_k + delta: about the fixed centres, only delta is taught
+        fixed = torch.cat([transforms[..., :3] - (out["centers"] - centers)[:, None], transforms[..., 3:]], dim=-1)
+        return part_pose_distance(vertices[:, 0], weights, centers, fixed, poses)
 
     def training_step(self, batch, batch_idx):
         parts, _ = self.losses(batch)
