@@ -125,3 +125,60 @@ def test_teacher_term_trains_the_motion_code_alone():
         _module(KeyframeMotion(keyframes=4), teacher_weight=1.0)
     with pytest.raises(ValueError, match="teacher_weight"):
         _module(learned, teacher_weight=-1.0)
+
+
+def test_pose_transforms_skin_each_part_as_its_pose_moves_it():
+    from fourd.ops.lbs import skin
+    from fourd.ops.parts import pose_transforms
+
+    tracks, weights = two_part_tracks(t=4, n=30)
+    rest = tracks[:, 0]
+    centers = (weights.transpose(1, 2) @ rest) / weights.sum(1)[..., None]
+    poses = part_poses(tracks, weights)
+    got = skin(rest, weights, centers, pose_transforms(poses, centers))  # (1, T, N, 3)
+    for ti in range(4):  # the pose applied by hand to each point of its (one-hot) part
+        for ni in range(rest.shape[1]):
+            k = int(weights[0, ni].argmax())
+            want = (poses[0, ti, k, 3:].reshape(3, 3) @ (rest[0, ni] - centers[0, k]) + centers[0, k]
+                    + poses[0, ti, k, :3])
+            torch.testing.assert_close(got[0, ti, ni], want, rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(got, tracks, rtol=1e-4, atol=1e-4)  # rigid parts: the poses give the tracks back
+
+
+def test_rig_through_poses_trains_the_rig_on_the_poses_and_the_code_on_the_rig_held_fixed():
+    learned = partial(LearnedMotion, latent_dim=6, reads="planes", decoder_layers=2, decoder_hidden=8)
+    module = _module(learned, rig_through="poses", teacher_weight=0.5)
+    tracks, _ = two_part_tracks(t=4, n=30)
+    batch = {"vertices": tracks.expand(2, -1, -1, -1).contiguous(), "times": torch.linspace(0, 1, 4).expand(2, 4)}
+    parts, out = module.losses(batch)
+    torch.testing.assert_close(parts["loss"], parts["correspondence"] + parts["rig_correspondence"]
+                               + 0.5 * parts["teacher"])
+    # the code's pass is the network's own forward (what inference animates with)
+    torch.testing.assert_close(out["vertices"], module.net(batch["vertices"], batch["times"])["vertices"])
+
+    def touched(loss):
+        module.zero_grad()
+        loss.backward(retain_graph=True)
+        return ({n for n, p in module.net.skinning_predictor.named_parameters() if p.grad is not None
+                 and p.grad.abs().sum() > 0},
+                {n for n, p in module.net.motion.named_parameters() if p.grad is not None and p.grad.abs().sum() > 0})
+
+    from fourd.nn.deformation import correspondence_distances
+
+    rig_from_code, code_from_code = touched(correspondence_distances(out["vertices"], batch["vertices"]).mean())
+    assert not rig_from_code and code_from_code  # the code's Eq. 4 holds the rig fixed
+    rig_from_rig, code_from_rig = touched(parts["rig_correspondence"])
+    assert rig_from_rig and not code_from_rig  # the rig's Eq. 4 reaches only the skinning predictor
+    # the paper's training (rig_through=code): the code's Eq. 4 reaches the rig too
+    plain = _module(learned)
+    plain.load_state_dict(module.state_dict())
+    p_parts, _ = plain.losses(batch)
+    assert "rig_correspondence" not in p_parts
+    torch.testing.assert_close(p_parts["correspondence"], parts["correspondence"])
+    plain.zero_grad()
+    p_parts["loss"].backward()  # Eq. 4 alone
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in plain.net.skinning_predictor.parameters())
+    with pytest.raises(ValueError, match="rig_through"):
+        _module(learned, rig_through="both")
+    with pytest.raises(ValueError, match="learns nothing"):
+        _module(KeyframeMotion(keyframes=4), rig_through="poses")

@@ -36,7 +36,9 @@ model:
   augment_mirror: 0.0          # training: probability of a sequence's left-right mirror image, x -> -x (0: the paper)
   usage_weight: 0.0            # weight of log K - H(mean part usage), pulls weight onto unused parts (0: the paper's Eq. 4)
   teacher_weight: 0.0          # the keyframe poses as a teacher of the learned motion code (0: the paper's Eq. 4 alone)
-  teacher_sweeps: 2            # refitting passes of the teacher's poses (fourd/ops/parts.py refine_part_motion)
+  rig_through: code            # the rig learns through: code (the paper's Eq. 4) | poses (Eq. 4 on each part's Kabsch pose;
+                               # the learned code then learns on the rig held fixed; fourd/systems/deformation.py)
+  closed_form_sweeps: 2        # refitting passes of the closed-form poses (fourd/ops/parts.py refine_part_motion)
 dataset:
   batch_size: 4
 trainer:

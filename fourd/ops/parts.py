@@ -12,11 +12,11 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from fourd.ops.rotations import quaternion_to_matrix
+from fourd.ops.rotations import matrix_to_quaternion, quaternion_to_matrix
 from fourd.ops.shapes import check_shape
 
 __all__ = ["weighted_part_mean", "part_rigid_motion", "refine_part_motion", "nearest_rotation", "part_poses",
-           "part_pose_distance"]
+           "part_pose_distance", "pose_transforms"]
 
 
 def weighted_part_mean(values: Tensor, weights: Tensor, *, eps: float = 1e-8) -> Tensor:
@@ -210,3 +210,21 @@ def part_pose_distance(rest: Tensor, weights: Tensor, centers: Tensor, transform
     shift = transforms[..., :3] - centers[:, None] - poses[..., :3]  # (B, T, K, 3)
     diff = torch.einsum("btkij,bnkj->btnki", rot_pred - rot_ref, local) + shift[:, :, None]  # (B, T, N, K, 3)
     return (diff.norm(dim=-1) * weights[:, None]).sum(-1).mean()
+
+
+def pose_transforms(poses: Tensor, centers: Tensor) -> Tensor:
+    """Part poses as the motion codes' transforms: ``[c_k + d, q(P)]``, so that skinning with them moves each part
+    as its pose does (``x -> P (x - c_k) + c_k + d``). Differentiable in ``centers``.
+
+    Args:
+        poses: (B, T, K, 12) float ``[d, vec(P)]`` (`part_poses`' layout).
+        centers: (B, K, 3) float rest centres c_k.
+    Returns:
+        (B, T, K, 7) float ``[t, q]`` with unit quaternions, w first.
+    """
+    sizes: dict = {}
+    check_shape("poses", poses, ("B", "T", "K", 12), sizes, floating=True)
+    check_shape("centers", centers, ("B", "K", 3), sizes, floating=True)
+    b, t, k, _ = poses.shape
+    quat = matrix_to_quaternion(poses[..., 3:].reshape(b, t, k, 3, 3))
+    return torch.cat([centers[:, None] + poses[..., :3], quat], dim=-1)
