@@ -32,6 +32,7 @@ conditional:         # stage 2 again, conditioned on frame-0 point clouds, then 
   num_frames: 16
   resolution: 96
   seed: 0
+  metric_points: 2048  # points on each frame-0 surface for the Chamfer-L1 to its condition (fourd/eval/condition.py)
 samples:
   num_samples: 6
   num_frames: 16

@@ -287,8 +287,12 @@ def test_quickstart_gallery(tiny_checkpoints, surface_checkpoints, tmp_path):  #
         export_sequence(sample.sequence, root / "samples", f"sample_{i:03d}", formats=["glb", "rigged_glb", "npz"],
                         rig=sample.rig)
     test = FourDDataModule(_dataset_cfg(tiny_checkpoints), progress=False).dataset("test")
-    quickstart._conditional_samples(SimpleNamespace(num_conditions=1, num_frames=4, resolution=20, seed=0),
-                                    {"use": surface_checkpoints["diffusion_conditional"]}, test, root / "conditional")
+    cond = quickstart._conditional_samples(
+        SimpleNamespace(num_conditions=1, num_frames=4, resolution=20, seed=0, metric_points=256),
+        {"use": surface_checkpoints["diffusion_conditional"]}, test, root / "conditional")
+    fidelity = cond["condition_fidelity"]  # the quickstart's figure of each sample, and its two references
+    assert fidelity["counts"] == {"conditional": 1, "unconditional": 1, "reconstruction": 1}
+    assert fidelity["per_condition"][0]["condition"] == test.names[0] and fidelity["conditional"] > 0
     motion = test.get_mesh(0)
     export_sequence(motion, root / "retarget", f"{test.names[0]}__with__{test.names[0]}", formats=["glb"])
     (root / "summary.json").write_text(json.dumps({"run_dir": str(root), "stages": stages, "seconds": 9.0}))

@@ -21,6 +21,10 @@ condition: null           # null | test_split | a .ply/.xyz/.npy/.obj/.npz point
 num_conditions: 4         # test_split: the first this many test items
 condition_points: 2048    # points of a condition file (surface samples of a mesh, subsample of a cloud; a cloud with
                           # fewer points is resampled with repetition, with a warning)
+condition_metric_points: 2048   # conditional: points on each sample's frame-0 surface for its Chamfer-L1 to the
+                                # condition (condition_chamfer_l1; fourd/eval/condition.py)
+condition_references: true      # conditional: also that figure for the model's unconditional output (guidance 0, same
+                                # seed) and the stage-1 reconstruction of each test_split item (summary.json)
 box_size: 0.9             # condition files are normalised like the training data: largest side -> box_size
 dataset_source: config    # test_split items from: config (evaluate's dataset=...) | checkpoint (its training dataset)
 formats: [glb, rigged_glb, obj, anime, npz]   # rigged_glb: a glTF skin, one joint per part (Blender: an armature)

@@ -166,8 +166,12 @@ def run(cfg) -> dict:
 
 def _conditional_samples(c, stage: dict, test, out: Path) -> dict:
     """Samples of the point-cloud-conditional model for the first ``c.num_conditions`` test items, each shown below
-    its condition points and the item's ground truth (``conditional/conditional.png``)."""
+    its condition points and the item's ground truth (``conditional/conditional.png``), and whether they follow
+    their conditions: the frame-0 Chamfer-L1 to the condition points of each sample, of the model's unconditional
+    output and of the stage-1 reconstruction (``condition_fidelity``, `fourd.eval.condition`)."""
     import numpy as np
+
+    from fourd.eval.condition import condition_references, summarise, surface_chamfer
 
     from fourd.io.export import export_sequence
     from fourd.io.preview import save_comparison
@@ -179,18 +183,28 @@ def _conditional_samples(c, stage: dict, test, out: Path) -> dict:
     points = np.stack([test.get_arrays(i)["condition_points"].astype(np.float32) for i in range(count)])
     samples = generate(module, count, num_frames=int(c.num_frames), resolution=int(c.resolution), seed=int(c.seed),
                        condition_points=points)
-    rows, made = [], 0
+    rows, made, figures = [], 0, []
     for i, sample in enumerate(samples):
         name = test.names[i]
         rows.append((f"condition: {name} (frame-0 points)", np.repeat(points[i][None], 6, 0)))
         if sample.sequence is None:
             log.warning("conditional sample for %s: %s", name, sample.error)
+            figures.append(None)
             continue
+        figures.append(surface_chamfer(sample.sequence.vertices[0], sample.sequence.faces, points[i],
+                                       num_points=int(c.metric_points), seed=int(c.seed)))
         export_sequence(sample.sequence, out, f"{name}__sample", formats=["glb", "npz"])
         rows += [("sample", sample.sequence), ("ground truth", test.get_mesh(i))]
         made += 1
     preview = save_comparison(out / "conditional.png", rows, num_frames=6, size=140)
-    return {"conditions": count, "with_surface": made, "preview": str(preview)}
+    items = [test.get_arrays(i) for i in range(count)]
+    references = condition_references(module, points, seed=int(c.seed), sampler={}, resolution=int(c.resolution),
+                                      num_points=int(c.metric_points),
+                                      items=[a["mesh_vertices"][0, a["vertex_indices"]] for a in items])
+    fidelity = summarise(figures, references)
+    fidelity["per_condition"] = [{"condition": test.names[i], "conditional": figures[i], **references[i]}
+                                 for i in range(count)]
+    return {"conditions": count, "with_surface": made, "preview": str(preview), "condition_fidelity": fidelity}
 
 
 def _item_index(dataset, name: str, key: str) -> int:

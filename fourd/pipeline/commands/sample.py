@@ -7,9 +7,13 @@ Writes into the run folder, per sample as soon as it is decoded (so a crash lose
     previews/<name>.png           frame strip (conditional: the condition point cloud in a row below)
     previews/<name>.gif           every frame
     samples.jsonl                 one line per sample: "status" "incomplete" while its files are written, then
-                                  "complete" with its numbers and files
+                                  "complete" with its numbers and files (conditional: ``condition_chamfer_l1``,
+                                  the frame-0 Chamfer-L1 to its condition's points, `fourd.eval.condition`)
     sample_config.json            everything that determines the samples (checkpoint sha256, seeds, sizes, ...)
-and at the end ``samples.png`` (every sample, one row each) and the summary dict (``summary.json``).
+and at the end ``samples.png`` (every sample, one row each) and the summary dict (``summary.json``). A conditional
+run's summary has ``condition_fidelity``: the mean frame-0 Chamfer-L1 of the samples to their conditions beside the
+same figure for the model's unconditional output and for the stage-1 reconstruction of each test_split item
+(``condition_references``; `fourd.eval.condition`).
 
 A rerun into the same folder resumes: it needs the same ``sample_config.json`` (else it is refused, naming what
 differs), keeps the complete samples whose files are all there, and redoes the others (each batch is seeded, so a
@@ -34,6 +38,7 @@ import torch
 
 from fourd.config import ConfigError, InputError, check_size
 from fourd.data.formats import FormatError, MeshSequence, atomic_path
+from fourd.eval.condition import condition_references, summarise, surface_chamfer
 from fourd.io.export import MESH_EXTENSIONS, POINT_CLOUD_EXTENSIONS, export_sequence, load_mesh, load_point_cloud
 from fourd.io.preview import save_comparison, save_gif
 from fourd.ops.mesh_sdf import interpolate_surface, sample_surface
@@ -127,8 +132,9 @@ def condition_from_file(path, *, num_points: int, box_size: float, seed: int) ->
     return points[idx]
 
 
-def _conditions(cfg, module) -> List[Tuple[str, np.ndarray]]:
-    """[(label, points (C, 3) float32)] for a conditional checkpoint, [] for an unconditional one."""
+def _conditions(cfg, module) -> List[Tuple[str, np.ndarray, Optional[np.ndarray]]]:
+    """[(label, points (C, 3) float32, the item's frame-0 vertices (N, 3) for test_split, else None)] for a
+    conditional checkpoint, [] for an unconditional one."""
     c = cfg.command
     if module.condition != "pointcloud":
         if c.condition is not None:
@@ -145,14 +151,19 @@ def _conditions(cfg, module) -> List[Tuple[str, np.ndarray]]:
         if len(ds) == 0:
             raise InputError("command.condition=test_split: the dataset's test split is empty")
         count = min(int(c.num_conditions), len(ds))
-        return [(ds.names[i], ds.get_arrays(i)["condition_points"].astype(np.float32)) for i in range(count)]
+        out = []
+        for i in range(count):
+            a = ds.get_arrays(i)
+            out.append((ds.names[i], a["condition_points"].astype(np.float32),
+                        np.asarray(a["mesh_vertices"][0, a["vertex_indices"]], np.float32)))
+        return out
     path = Path(c.condition)
     try:
         points = condition_from_file(path, num_points=int(c.condition_points), box_size=float(c.box_size),
                                      seed=int(c.seed))
     except ValueError as exc:  # FormatError included: the file's content
         raise InputError(f"command.condition={str(path)!r}: {exc}") from None
-    return [(path.stem, points)]
+    return [(path.stem, points, None)]
 
 
 # ------------------------------------------------------------------------------------------ command
@@ -163,7 +174,7 @@ def check(cfg) -> None:
     check_size("command.num_frames", c.num_frames, int(limits.frames), "limits.frames")
     for key in ("num_samples", "batch_size", "num_conditions"):
         check_count(f"command.{key}", c[key])
-    for key in ("batch_points", "condition_points"):
+    for key in ("batch_points", "condition_points", "condition_metric_points"):
         check_size(f"command.{key}", c[key], int(limits.points), "limits.points")
     check_choice("command.method", c.method, ("hierarchical", "dense"))
     check_choice("command.mode", c.mode, GENERATION_MODES)
@@ -187,7 +198,8 @@ def _settings(cfg, module, sampler: dict, conditions) -> dict:
             "num_frames": int(c.num_frames), "resolution": int(c.resolution), "method": c.method, "mode": c.mode,
             "batch_points": int(c.batch_points), "precision": c.precision, "sampler": sampler,
             "conditions": [[label, hashlib.sha256(np.ascontiguousarray(p).tobytes()).hexdigest()]
-                           for label, p in conditions],
+                           for label, p, _ in conditions],
+            "condition_metric_points": int(c.condition_metric_points),
             "formats": list(c.formats), "subdir": str(c.subdir)}
 
 
@@ -201,7 +213,7 @@ def run(cfg, run_dir: Path) -> dict:
                   "model.sampler", max_steps=int(cfg.limits.sampler_steps))
     conditions = _conditions(cfg, module)
     jobs: List[Tuple[Optional[str], Optional[np.ndarray]]] = (
-        [(label, pts) for label, pts in conditions for _ in range(int(c.num_samples))] if conditions
+        [(label, pts) for label, pts, _ in conditions for _ in range(int(c.num_samples))] if conditions
         else [(None, None)] * int(c.num_samples))
     # ---- every input is read and checked: from here on the run folder is written
     run_dir = Path(run_dir)
@@ -246,6 +258,9 @@ def run(cfg, run_dir: Path) -> dict:
             if smp.sequence is not None:
                 arrays["weights"] = smp.weights
                 seq = smp.sequence
+                if pts is not None:
+                    rec["condition_chamfer_l1"] = surface_chamfer(seq.vertices[0], seq.faces, pts, seed=int(c.seed),
+                                                                  num_points=int(c.condition_metric_points))
                 rows = [(f"{name}", seq)]
                 if pts is not None:
                     rows.append((f"condition: {label}", np.repeat(pts[None], min(seq.num_frames, int(c.preview_frames)), 0)))
@@ -269,6 +284,8 @@ def run(cfg, run_dir: Path) -> dict:
         "mean_total_seconds": float(np.mean([r["total_seconds"] for r in ok])) if ok else None,
         "samples": ordered,
     }
+    if conditions:
+        result["condition_fidelity"] = _condition_fidelity(cfg, module, sampler, conditions, ordered)
     if overview:
         result["overview"] = str(save_comparison(run_dir / "samples.png", overview, num_frames=int(c.preview_frames),
                                                  size=int(c.preview_size)))
@@ -278,6 +295,29 @@ def run(cfg, run_dir: Path) -> dict:
         raise NoSampleDecoded(f"all {len(ordered)} samples failed ({ordered[0]['error'] if ordered else 'none requested'}); "
                            f"details in {run_dir / 'summary.json'}")
     return result
+
+
+def _condition_fidelity(cfg, module, sampler: dict, conditions, records: List[dict]) -> dict:
+    """The summary's ``condition_fidelity`` (`fourd.eval.condition.summarise`): the samples' mean frame-0
+    Chamfer-L1 to their conditions, and with ``command.condition_references`` the same figure for the model's
+    unconditional output and the stage-1 reconstruction of each test_split item."""
+    c = cfg.command
+    figures = [r.get("condition_chamfer_l1") for r in records]
+    references = []
+    if c.condition_references:
+        items = [v0 for _, _, v0 in conditions]
+        references = condition_references(
+            module, np.stack([p for _, p, _ in conditions]), seed=int(c.seed), sampler=sampler,
+            resolution=int(c.resolution), num_points=int(c.condition_metric_points),
+            items=items if all(v is not None for v in items) else None, method=c.method,
+            batch_points=int(c.batch_points), precision=c.precision)
+    out = summarise(figures, references)
+    if c.condition_references:
+        out["per_condition"] = [{"condition": label, **ref} for (label, _, _), ref in zip(conditions, references)]
+    log.info("condition fidelity (frame-0 Chamfer-L1 to the condition points): samples %s, unconditional output %s, "
+             "stage-1 reconstruction %s", *(f"{out[k]:.4f}" if out[k] is not None else "-"
+                                            for k in ("conditional", "unconditional", "reconstruction")))
+    return out
 
 
 def _ordered(records: Dict[str, dict], kept: Dict[str, dict]) -> List[dict]:
