@@ -1,8 +1,8 @@
 """Evaluate, generate, retarget, encode:  python evaluate.py command=<name> command.<option>=...
 
 Commands live in conf/command/<name>.yaml and fourd/pipeline/commands/<name>.py (a ``run(cfg, run_dir)``);
-each writes its results into the run folder outputs/<run_name>/<time>/ (<time>_1, _2, ... when another run started
-in the same second). An error of the input is one line on stderr (exit 2: a setting, 1: a file or folder;
+each writes its results into the run folder <paths.output_dir>/<run_name>/<time>/ (<time>_1, _2, ... when another run
+started in the same second), wherever the command is run from. An error of the input is one line on stderr (exit 2: a setting, 1: a file or folder;
 fourd.pipeline.cli); HYDRA_FULL_ERROR=1 shows its traceback.
 """
 
@@ -23,4 +23,5 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
+    fourd.config.load_project_env()  # <project>/.env, before the config is composed
     main()

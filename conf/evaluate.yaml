@@ -1,17 +1,19 @@
 # Root of evaluate.py:  python evaluate.py command=<name> command.<option>=...
 # Each command is conf/command/<name>.yaml, run by fourd.pipeline.commands.<name>.run(cfg, run_dir);
-# results (meshes, GLBs, previews, metrics.json, tables) go to outputs/<run_name>/<time>/.
+# results (meshes, GLBs, previews, metrics.json, tables) go to <paths.output_dir>/evaluate-<name>/<time>/.
 defaults:
   - evaluate_schema
   - _self_
+  - paths: default           # where data and run folders live, whatever the working directory (conf/paths/)
   - dataset: synthetic
   - hardware: cpu            # commands run on hardware.accelerator: cpu | gpu | auto
-  - command: encode
+  - command: null            # required: command=<name>, one of conf/command/
   - experiment: null
 
 seed: 0
-output_dir: outputs
-run_name: evaluate-${command.name}
+output_dir: ${paths.output_dir}
+run_name: evaluate-${oc.select:command.name,none}
+verbose: false            # true: every warning, tip and progress bar of the libraries, unfiltered
 
 # caps on what a file or a setting could make unbounded (fourd.config.LimitsConfig); a refusal names the key
 limits:

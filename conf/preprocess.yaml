@@ -2,8 +2,12 @@
 # preprocess into the cache, write the split and a preview strip into the run folder.
 defaults:
   - preprocess_schema
+  - paths: default           # where data and run folders live, whatever the working directory (conf/paths/)
   - dataset: synthetic
   - _self_
+
+output_dir: ${paths.output_dir}
+verbose: false            # true: every warning and progress bar of the libraries, unfiltered
 
 hydra:
   run:

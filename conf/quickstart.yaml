@@ -5,19 +5,27 @@
 #   -> stage 2 conditioned on point clouds -> samples beside their condition points -> a retargeting example.
 # Each stage is an ordinary train.py run, composed from conf/train.yaml with the overrides below
 # (`python train.py experiment=quickstart_sdf` trains the same SDF stage by hand).
-output_dir: outputs
+# experiment=smoke: the smoke run, every stage and every output in about a minute (conf/quickstart/smoke.yaml over
+# this file; experiment=<name> merges conf/quickstart/<name>.yaml)
+experiment: null
+# the run folder: <output_dir>/<run_name>/<time>/; output_dir null: paths.output_dir (<project>/outputs, conf/paths/)
+output_dir: null
+run_name: quickstart
 dataset: synthetic
+verbose: false     # true: every warning, tip and progress bar of the libraries, unfiltered
+progress_lines: 20 # each stage logs a progress line every max_epochs / progress_lines epochs (and at its last)
 # which checkpoint of each stage the later stages read: best (the stage's validation monitor) | last
 use_checkpoint:
   sdf: last          # val/sdf_l1 (L1 over mostly far-off points) ranks fields poorly (see docs/options.md)
   deformation: best
   diffusion: best
   diffusion_conditional: best
-# overrides every stage gets
+# overrides every stage gets (each stage folder keeps its config tree, config_tree.txt: not printed here)
 common:
   - hardware.threads=2
   - trainer.progress_bar=false
   - trainer.log_every_n_steps=5
+  - print_config=false
 # each stage: an experiment config (conf/experiment/quickstart_*.yaml: networks, optimiser, epochs), plus any
 # further overrides you add to its list (e.g. sdf: [experiment=quickstart_sdf, trainer.max_epochs=40])
 sdf: [experiment=quickstart_sdf]

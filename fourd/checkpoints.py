@@ -31,7 +31,8 @@ import torch
 from fourd.config import ConfigError, InputError, LimitsConfig, check_network_sizes
 
 __all__ = ["ALLOWED_TARGETS", "CheckpointError", "allow_target", "check_targets", "instantiate", "read_checkpoint",
-           "checkpoint_file", "file_sha256", "set_checkpoint_limit", "unpacked_size", "weights_mismatch"]
+           "checkpoint_file", "checkpoint_limit_bytes", "file_sha256", "set_checkpoint_limit", "unpacked_size",
+           "weights_mismatch"]
 
 #: the classes a stored config may name: the project's own systems and networks, and the optimisers and
 #: learning-rate schedulers the configs use (the test suite checks every ``_target_`` under conf/ is here)
@@ -76,6 +77,11 @@ def set_checkpoint_limit(gib: float) -> None:
     if isinstance(gib, bool) or not gib > 0:
         raise ConfigError("limits.checkpoint_gib", gib, "must be > 0")
     _LIMIT["bytes"] = int(float(gib) * 2**30)
+
+
+def checkpoint_limit_bytes() -> int:
+    """The unpacked size, in bytes, above which a checkpoint is refused (``limits.checkpoint_gib``)."""
+    return _LIMIT["bytes"]
 
 
 def allow_target(name: str) -> None:
@@ -187,13 +193,15 @@ def file_sha256(path) -> str:
     return h.hexdigest()
 
 
-def read_checkpoint(path, *, map_location="cpu", expected_target: Optional[str] = None) -> Dict[str, Any]:
+def read_checkpoint(path, *, map_location="cpu", expected_target: Optional[str] = None,
+                    strict: bool = True) -> Dict[str, Any]:
     """Read a fourd checkpoint file safely and check it: a regular file that unpacks to at most
     ``limits.checkpoint_gib``; a dict with ``state_dict`` (tensors) and ``fourd_config``, every section of which
     names only allowed targets and holds no interpolation; network sizes that are positive integers; weights whose
     names and shapes are those of the system its config builds (built first on the ``meta`` device, allocating
-    nothing). ``expected_target``: the class its ``model._target_`` must name. Anything else is a one-line
-    `CheckpointError` naming the file."""
+    nothing). ``expected_target``: the class its ``model._target_`` must name. ``strict=False`` (Lightning's
+    ``load_from_checkpoint(strict=False)``): weights the network lacks, or the file lacks, are allowed; a shared weight
+    of another shape is still refused. Anything else is a one-line `CheckpointError` naming the file."""
     path = Path(path)
     try:
         info = regular_file(path, str(path))
@@ -242,7 +250,7 @@ def read_checkpoint(path, *, map_location="cpu", expected_target: Optional[str] 
                 check_network_sizes(section.get("config"), f"stage1.{key}.config")
     except ConfigError as exc:
         raise CheckpointError(f"{path}: {exc}") from None
-    check_build(ckpt, str(path))
+    check_build(ckpt, str(path), strict=strict)
     return ckpt
 
 
@@ -264,7 +272,7 @@ def weights_mismatch(mine: Dict[str, tuple], theirs: Dict[str, tuple]) -> Option
     return f"{detail}; {len(extra)} unexpected, {len(lacking)} missing, {len(shape)} of other shapes"
 
 
-def check_build(ckpt: Dict[str, Any], source: str) -> None:
+def check_build(ckpt: Dict[str, Any], source: str, *, strict: bool = True) -> None:
     """Build the system a checked checkpoint's config describes on the ``meta`` device (no memory is allocated)
     and compare its weight names and shapes with the file's ``state_dict``: a `CheckpointError` naming the first
     difference, or the error its config raised while building."""
@@ -286,6 +294,10 @@ def check_build(ckpt: Dict[str, Any], source: str) -> None:
             from None
     mine = {k: tuple(v.shape) for k, v in module.state_dict().items()}
     theirs = {k: tuple(v.shape) for k, v in ckpt["state_dict"].items()}
+    if not strict:  # strict=False: only the weights both hold must agree
+        shared = set(mine) & set(theirs)
+        mine = {k: v for k, v in mine.items() if k in shared}
+        theirs = {k: v for k, v in theirs.items() if k in shared}
     problem = weights_mismatch(mine, theirs)
     if problem is not None:
         raise CheckpointError(f"{source}: its weights do not match the network its config builds ({problem})")

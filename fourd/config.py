@@ -275,10 +275,13 @@ class TrainerConfig:
     log_every_n_steps: int = 10
     gradient_clip_val: Optional[float] = None
     accumulate_grad_batches: int = 1
-    #: run one batch of train and val only (smoke test)
-    fast_dev_run: bool = False
-    limit_train_batches: Optional[float] = None
-    limit_val_batches: Optional[float] = None
+    #: Lightning's fast_dev_run: true runs one training and one validation batch, an integer n runs n of each (no
+    #: checkpoints, no loggers)
+    fast_dev_run: Any = False
+    #: batches per epoch, as Lightning reads them: an integer is a count of batches (1: one batch), a float in [0, 1]
+    #: a fraction of them (1.0: all); null: all. Typed Any so that an integer stays an integer.
+    limit_train_batches: Any = None
+    limit_val_batches: Any = None
     deterministic: bool = False
     #: Lightning's enable_progress_bar; false also leaves out the progress-bar callback of callbacks=default
     progress_bar: bool = True
@@ -314,9 +317,28 @@ class TrainerConfig:
         for key in ("val_every_n_epochs", "last_every_n_epochs", "log_every_n_steps", "accumulate_grad_batches"):
             _check_min(f"{prefix}.{key}", getattr(self, key), 1)
         _check_min(f"{prefix}.gradient_clip_val", self.gradient_clip_val, 0, optional=True)
-        if self.limit_train_batches is not None and not self.limit_train_batches > 0:
-            raise ConfigError(f"{prefix}.limit_train_batches", self.limit_train_batches, "must be > 0 (or null)")
-        _check_min(f"{prefix}.limit_val_batches", self.limit_val_batches, 0, optional=True)
+        check_batch_limit(f"{prefix}.limit_train_batches", self.limit_train_batches, zero=False)
+        for key in ("limit_val_batches", "limit_test_batches", "limit_predict_batches", "overfit_batches"):
+            check_batch_limit(f"{prefix}.{key}", getattr(self, key), zero=True)
+        fdr = self.fast_dev_run
+        if not isinstance(fdr, bool) and not (isinstance(fdr, int) and fdr >= 0):
+            raise ConfigError(f"{prefix}.fast_dev_run", fdr, "must be true, false or a count of batches >= 0")
+
+
+def check_batch_limit(key: str, value, *, zero: bool) -> None:
+    """A Lightning batch limit: null, an integer count of batches (>= 1, or >= 0 with ``zero``) or a float fraction
+    in (0, 1] ([0, 1] with ``zero``); a bool or a float above 1 (which Lightning would refuse mid-setup, or read as
+    100%) is a `ConfigError` naming ``key``."""
+    if value is None:
+        return
+    low = 0 if zero else 1
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(key, value, "must be an integer count of batches or a float fraction in [0, 1]")
+    if isinstance(value, int) and value < low:
+        raise ConfigError(key, value, f"must be >= {low} batches (or a float fraction in [0, 1])")
+    if isinstance(value, float) and not (0.0 <= value <= 1.0 and (zero or value > 0.0)):
+        raise ConfigError(key, value, "a float is a fraction of the batches: it must be in "
+                                      f"{'[0' if zero else '(0'}, 1] (an integer counts batches)")
 
 
 #: Trainer arguments set elsewhere: by hardware/, by logger/ and callbacks/, by fourd's own names in TrainerConfig
@@ -410,14 +432,38 @@ def check_network_sizes(model, prefix: str = "model") -> None:
 
 
 @dataclass
+class PathsConfig:
+    """``paths.*`` (conf/paths/default.yaml): where fourd reads and writes, whatever the working directory."""
+
+    #: the project folder (`project_root`)
+    root_dir: str = MISSING
+    #: datasets and their caches: the dataset configs name folders below it
+    data_dir: str = MISSING
+    #: run folders: <output_dir>/<run_name>/<time>/
+    output_dir: str = MISSING
+
+
+@dataclass
+class TrainStepsConfig:
+    """``train.*``: what train.py runs besides fitting."""
+
+    #: after fitting, run ``trainer.test`` on the test split with the best checkpoint's weights (the last weights
+    #: when there is no best one); its metrics (``test/<name>``) are logged and returned as ``test_metrics``
+    test_after_fit: bool = False
+
+
+@dataclass
 class PreprocessRunConfig:
     """Root of ``python -m fourd.pipeline.preprocess``."""
 
     dataset: DatasetConfig = field(default_factory=DatasetConfig)
+    paths: PathsConfig = field(default_factory=PathsConfig)
     #: write a PNG strip of this many sequences into the run folder (0: none)
     preview_sequences: int = 5
     preview_frames: int = 6
     output_dir: str = "outputs"
+    #: show every warning and progress bar of the libraries (fourd.pipeline.quiet)
+    verbose: bool = False
 
 
 @dataclass
@@ -441,25 +487,38 @@ class TrainConfig:
     #: resume: "last" (this run name's newest run folder), a run folder, or a .ckpt file
     ckpt_path: Optional[str] = None
     output_dir: str = "outputs"
+    paths: PathsConfig = field(default_factory=PathsConfig)
     #: the config-group choices used, recorded by train() from Hydra (experiment=..., debug=..., hparams_search=...)
     experiment: Optional[str] = None
+    smoke: Optional[str] = None
     debug: Optional[str] = None
     hparams_search: Optional[str] = None
     limits: LimitsConfig = field(default_factory=LimitsConfig)
+    #: labels of the run, recorded in its config and hyperparameters (and passed to wandb)
+    tags: List[str] = field(default_factory=list)
+    train: TrainStepsConfig = field(default_factory=TrainStepsConfig)
+    #: print the composed config as a tree at the start (it is always saved as <run folder>/config_tree.txt)
+    print_config: bool = True
+    #: show every warning, tip and progress bar of the libraries, unfiltered (fourd.pipeline.quiet)
+    verbose: bool = False
 
 
 @dataclass
 class EvaluateConfig:
     """Root of ``evaluate.py``: ``command`` selects what runs (``conf/command/<name>.yaml``; its own keys)."""
 
-    command: Any = MISSING
+    #: the command's config (conf/command/<name>.yaml); required (None: evaluate.py says how to name one)
+    command: Any = None
     dataset: DatasetConfig = field(default_factory=DatasetConfig)
     hardware: HardwareConfig = field(default_factory=HardwareConfig)
     seed: int = 0
     run_name: str = "evaluate"
     output_dir: str = "outputs"
+    paths: PathsConfig = field(default_factory=PathsConfig)
     experiment: Optional[str] = None
     limits: LimitsConfig = field(default_factory=LimitsConfig)
+    #: show every warning, tip and progress bar of the libraries, unfiltered (fourd.pipeline.quiet)
+    verbose: bool = False
 
 
 def _section(cfg, key: str, schema):
@@ -474,6 +533,15 @@ def _section(cfg, key: str, schema):
     return OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(schema), node or {}))
 
 
+def check_tags(tags) -> None:
+    """``tags`` must be a list of non-empty strings (a bare string would be read letter by letter)."""
+    if tags is None:
+        return
+    if isinstance(tags, str) or not all(isinstance(t, str) and t.strip() for t in tags):
+        raise ConfigError("tags", tags if isinstance(tags, str) else list(tags),
+                          "must be a list of non-empty strings (tags=[a,b])")
+
+
 def check_train_config(cfg) -> None:
     """Every range check of a train.py config that needs nothing but the config (run before anything is read, built
     or written): trainer, hardware, task, limits, run_name, dataset and the model's network sizes."""
@@ -484,6 +552,7 @@ def check_train_config(cfg) -> None:
     _section(cfg, "task", TaskConfig).check()
     _section(cfg, "limits", LimitsConfig).check()
     check_run_name(cfg.run_name)
+    check_tags(cfg.get("tags"))
     _section(cfg, "dataset", DatasetConfig).check()
     model = OmegaConf.to_container(cfg.model, resolve=True) if OmegaConf.is_config(cfg.model) else cfg.model
     check_network_sizes(model)
@@ -565,18 +634,105 @@ def _claimed(output_dir, run_name, create: bool) -> str:
         raise SystemExit(2) from None
 
 
-def _run_dir_resolver(output_dir, run_name) -> str:
-    """``${fourd.run_dir:<output_dir>,<run_name>}`` (``hydra.run.dir`` of conf/train.yaml, conf/evaluate.yaml): the
-    claimed run folder. Hydra resolves it before fourd's error handling runs, so a bad ``run_name`` is reported
+def resume_folder(output_dir, run_name, ckpt_path) -> Optional[str]:
+    """The run folder a resume continues in, or None: ``ckpt_path="last"`` -> the newest
+    ``<output_dir>/<run_name>/*/checkpoints/last.ckpt``'s run folder; a run folder holding ``checkpoints/last.ckpt``
+    -> that folder; a file in a run folder's ``checkpoints/`` -> that run folder. None for no ``ckpt_path``, a
+    ``last`` with nothing to resume, a file elsewhere or a path that does not exist (train.py reports those)."""
+    from pathlib import Path
+
+    if ckpt_path in (None, ""):
+        return None
+    if str(ckpt_path) == "last":
+        candidates = list((Path(str(output_dir)) / str(run_name)).glob("*/checkpoints/last.ckpt"))
+        newest = max(candidates, key=lambda p: p.stat().st_mtime, default=None)
+        return str(newest.parents[1]) if newest is not None else None
+    path = Path(str(ckpt_path))
+    if path.is_dir():
+        return str(path) if (path / "checkpoints" / "last.ckpt").is_file() else None
+    if path.is_file() and path.parent.name == "checkpoints":
+        return str(path.parents[1])
+    return None
+
+
+def _run_dir_resolver(output_dir, run_name, ckpt_path=None) -> str:
+    """``${fourd.run_dir:<output_dir>,<run_name>[,<ckpt_path>]}`` (``hydra.run.dir`` of conf/train.yaml,
+    conf/evaluate.yaml): the claimed run folder, or, for a resume, the run folder it continues (`resume_folder`:
+    nothing new is made). Hydra resolves it before fourd's error handling runs, so a bad ``run_name`` is reported
     here: one line on stderr and exit 2 (with ``HYDRA_FULL_ERROR=1`` the error is raised instead). Read inside a
     multirun job (Lightning's DDP launcher does), it names a folder without claiming it: the job's folder is the
     sweep's."""
+    resumed = None if _multirun() else resume_folder(output_dir, run_name, ckpt_path)
+    if resumed is not None:
+        return resumed
     return _claimed(output_dir, run_name, create=not _multirun())
+
+
+def _hydra_subdir_resolver(output_dir, run_name, ckpt_path=None) -> str:
+    """``hydra.output_subdir``: ``.hydra`` for a new run; for a resume into an existing run folder
+    ``.hydra/resumed-<time>`` (``_1``, ... when taken), so that the run's own ``.hydra/*.yaml`` stay as they were."""
+    import time
+    from pathlib import Path
+
+    folder = None if _multirun() else resume_folder(output_dir, run_name, ckpt_path)
+    if folder is None:
+        return ".hydra"
+    stamp = time.strftime("%Y-%m-%d_%H-%M-%S")
+    for k in range(10_000):
+        name = f"resumed-{stamp}" if k == 0 else f"resumed-{stamp}_{k}"
+        if not (Path(folder) / ".hydra" / name).exists():
+            return f".hydra/{name}"
+    raise ConfigError("ckpt_path", ckpt_path, f"no free .hydra/resumed-{stamp}* folder in {folder}")
 
 
 def _sweep_dir_resolver(output_dir, run_name) -> str:
     """``${fourd.sweep_dir:<output_dir>/multirun,<run_name>}`` (``hydra.sweep.dir``): the claimed sweep folder."""
     return _claimed(output_dir, run_name, create=True)
+
+
+# ------------------------------------------------------------------------------------------------ the project
+#: the environment variable that names the project folder, overriding `project_root`'s search
+ROOT_ENV = "FOURD_ROOT"
+#: files that mark the project folder: the folder holding both is the project
+ROOT_MARKERS = ("pyproject.toml", "conf/train.yaml")
+
+
+def project_root() -> str:
+    """The project folder, absolute: ``$FOURD_ROOT`` when set; else the folder above the ``fourd`` package when it
+    holds `ROOT_MARKERS` (a clone, installed with ``pip install -e``); else the nearest folder at or above the working
+    directory that holds them; else the working directory. ``${fourd.root:}`` in the configs (``paths.root_dir``)."""
+    import os
+    from pathlib import Path
+
+    given = os.environ.get(ROOT_ENV)
+    if given:
+        return str(Path(given).expanduser().resolve())
+    here = Path(__file__).resolve().parents[1]
+    for folder in (here, *[Path.cwd(), *Path.cwd().parents]):
+        if all((folder / marker).is_file() for marker in ROOT_MARKERS):
+            return str(folder.resolve())
+    return str(Path.cwd().resolve())
+
+
+def load_project_env() -> Optional[str]:
+    """Read ``<project>/.env`` (python-dotenv: ``NAME=value`` lines) into the environment, never replacing a variable
+    that is already set, so that ``${oc.env:DT4D_ROOT}`` and the ``paths`` group see it. The entry points call this
+    before composing their config. Returns the file read, or None."""
+    from pathlib import Path
+
+    from dotenv import load_dotenv
+
+    env = Path(project_root()) / ".env"
+    if not env.is_file():
+        return None
+    load_dotenv(env, override=False)
+    return str(env)
+
+
+def _library_log_level(verbose) -> str:
+    """``${fourd.library_log_level:${verbose}}``: the level of the chatty libraries' loggers (alembic, imported with
+    Optuna) in Hydra's logging configs: WARNING, or INFO with ``verbose=true`` (fourd.pipeline.quiet)."""
+    return "INFO" if verbose in (True, "true", "True") else "WARNING"
 
 
 def _condition_dim(condition, dim):
@@ -588,10 +744,13 @@ def register_configs() -> None:
     from omegaconf import OmegaConf
 
     OmegaConf.register_new_resolver("fourd.condition_dim", _condition_dim, replace=True)
+    OmegaConf.register_new_resolver("fourd.root", project_root, replace=True, use_cache=True)
+    OmegaConf.register_new_resolver("fourd.library_log_level", _library_log_level, replace=True)
     # cached in the config (like Hydra's ${now:}): a sweep's job configs, in this process or a launcher's others,
     # read the folder the sweep claimed instead of claiming one each
     OmegaConf.register_new_resolver("fourd.run_dir", _run_dir_resolver, replace=True, use_cache=True)
     OmegaConf.register_new_resolver("fourd.sweep_dir", _sweep_dir_resolver, replace=True, use_cache=True)
+    OmegaConf.register_new_resolver("fourd.hydra_subdir", _hydra_subdir_resolver, replace=True, use_cache=True)
     cs = ConfigStore.instance()
     cs.store(name="preprocess_schema", node=PreprocessRunConfig)
     cs.store(name="train_schema", node=TrainConfig)

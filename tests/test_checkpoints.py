@@ -271,3 +271,55 @@ def test_callbacks_draw_only_when_due():
     assert drawing_epoch(trainer(50), 25) and not drawing_epoch(trainer(51), 25)
     assert not drawing_epoch(trainer(50), 0) and not drawing_epoch(trainer(0, sanity=True), 1)
     assert drawing_epoch(trainer(3, fast=True), 25)
+
+
+# ------------------------------------------------------------------------------- Lightning's loading arguments
+@pytest.mark.parametrize("where", ["cpu", "torch.device", "dict", "callable", "none"])
+def test_load_from_checkpoint_takes_every_map_location(tiny_checkpoints, where):
+    location = {"cpu": "cpu", "torch.device": torch.device("cpu"), "dict": {"cuda:0": "cpu"},
+                "callable": lambda storage, loc: storage, "none": None}[where]
+    module = SDFModule.load_from_checkpoint(tiny_checkpoints["sdf"], map_location=location)
+    assert all(p.device.type == "cpu" for p in module.parameters()) and not module.training
+
+
+def test_load_from_checkpoint_overrides_are_applied_and_checked(tiny_checkpoints, tmp_path):
+    sdf = tiny_checkpoints["sdf"]
+    module = SDFModule.load_from_checkpoint(sdf, sign_weight=0.25, optimizer={"lr": 1.0})
+    assert module.sign_weight == 0.25 and module.hparams["optimizer"]["lr"] == 1.0
+    assert SDFModule.load_from_checkpoint(sdf).sign_weight == 0.0  # the stored config is untouched
+    with pytest.raises(ValueError, match="lr: not a key of the stored model config"):
+        SDFModule.load_from_checkpoint(sdf, lr=1.0)
+    with pytest.raises(ValueError, match="net.decoder_hiden: not a key"):
+        SDFModule.load_from_checkpoint(sdf, net={"decoder_hiden": 64})
+    with pytest.raises(ValueError, match="net.decoder_hidden"):
+        SDFModule.load_from_checkpoint(sdf, net={"decoder_hidden": -1})
+    with pytest.raises(CheckpointError, match="_target_"):
+        SDFModule.load_from_checkpoint(sdf, net={"_target_": "os.system"})
+    with pytest.raises(ValueError, match="sign_weight: a object is not a config value"):
+        SDFModule.load_from_checkpoint(sdf, sign_weight=object())
+    # a network of other sizes does not fit the stored weights: refused, naming the file
+    with pytest.raises(CheckpointError, match="weights do not match"):
+        SDFModule.load_from_checkpoint(sdf, net={"decoder_hidden": 48})
+
+
+def test_load_from_checkpoint_strict_and_hparams_file(tiny_checkpoints, tmp_path):
+    sdf = tiny_checkpoints["sdf"]
+    saved = torch.load(sdf, weights_only=True)
+    saved["state_dict"]["extra.weight"] = torch.zeros(1)
+    extra = tmp_path / "extra.ckpt"
+    torch.save(saved, extra)
+    with pytest.raises(CheckpointError, match="weights do not match"):
+        SDFModule.load_from_checkpoint(extra)
+    assert isinstance(SDFModule.load_from_checkpoint(extra, strict=False), SDFModule)
+    overrides = tmp_path / "overrides.yaml"
+    overrides.write_text("sign_weight: 0.5\n")
+    assert SDFModule.load_from_checkpoint(sdf, hparams_file=overrides).sign_weight == 0.5
+    assert SDFModule.load_from_checkpoint(sdf, hparams_file=overrides, sign_weight=0.1).sign_weight == 0.1
+    flat = tmp_path / "hparams.yaml"
+    flat.write_text("model.sign_weight: 0.5\n")
+    with pytest.raises(ValueError, match="hparams_file=.*flattened keys"):
+        SDFModule.load_from_checkpoint(sdf, hparams_file=flat)
+    with pytest.raises(ValueError, match="hparams_file=.*no such file"):
+        SDFModule.load_from_checkpoint(sdf, hparams_file=tmp_path / "missing.yaml")
+    with pytest.raises(ValueError, match="weights_only=False"):
+        SDFModule.load_from_checkpoint(sdf, weights_only=False)

@@ -13,6 +13,7 @@ import pytest
 import yaml
 
 from conftest import TINY_SDF, tiny_train_overrides
+from fourd.config import ConfigError
 from fourd.pipeline.training import build_callbacks, build_loggers, build_trainer, ddp_child_argv, train
 
 REPO = Path(__file__).resolve().parents[1]
@@ -233,3 +234,57 @@ def test_ema_and_early_stopping_train(compose, tmp_path, anime_dir):
     assert any(k.startswith("EarlyStopping") for k in ckpt["callbacks"])
     assert ckpt["epoch"] < 5  # early stopping ended the run before max_epochs
     assert ckpt["global_step"] == result["global_step"]  # last.ckpt still holds the final state
+
+
+# ------------------------------------------------------------------------------------------------ batch limits
+@pytest.mark.parametrize("override,key,value", [
+    ("debug=overfit", "limit_train_batches", 1), ("trainer.limit_train_batches=1", "limit_train_batches", 1),
+    ("trainer.limit_val_batches=3", "limit_val_batches", 3), ("trainer.limit_val_batches=0.5", "limit_val_batches", 0.5),
+    ("trainer.limit_train_batches=1.0", "limit_train_batches", 1.0), ("trainer.fast_dev_run=3", "fast_dev_run", 3),
+    ("debug=fast_dev_run", "fast_dev_run", True)])
+def test_batch_limits_keep_their_type(compose, tmp_path, override, key, value):
+    # Lightning reads an int as a count of batches and a float as a fraction: 1 is one batch, 1.0 all of them
+    from fourd.config import check_train_config
+    from fourd.pipeline.training import trainer_arguments
+
+    cfg = compose("train", [override])
+    check_train_config(cfg)
+    got = trainer_arguments(cfg)[key]
+    assert got == value and type(got) is type(value)
+    assert getattr(build_trainer(cfg, tmp_path, "val/sdf_l1"), "fast_dev_run" if key == "fast_dev_run" else key) \
+        == value
+
+
+@pytest.mark.parametrize("override,match", [
+    ("trainer.limit_train_batches=1.5", "trainer.limit_train_batches=1.5: a float is a fraction"),
+    ("trainer.limit_train_batches=0", "trainer.limit_train_batches=0: must be >= 1"),
+    ("trainer.limit_val_batches=-1", "trainer.limit_val_batches=-1: must be >= 0"),
+    ("trainer.fast_dev_run=-2", "trainer.fast_dev_run=-2: must be true, false or a count"),
+    ("trainer.limit_val_batches=abc", "trainer.limit_val_batches='abc'")])
+def test_batch_limits_out_of_range_name_the_key(compose, override, match):
+    from fourd.config import check_train_config
+
+    with pytest.raises(ConfigError, match=match):
+        check_train_config(compose("train", [override]))
+
+
+def test_debug_overfit_trains_one_batch_per_epoch(compose, tmp_path):
+    cfg = compose("train", ["experiment=smoke", "debug=overfit", "trainer.max_epochs=2", f"output_dir={tmp_path}",
+                            f"paths.data_dir={tmp_path / 'data'}", "logger=csv"])
+    assert train(cfg, tmp_path / "run")["global_step"] == 2  # 2 epochs of 1 batch (the split has 3 batches)
+
+
+@pytest.mark.parametrize("debug", ["fast_dev_run", "overfit", "limit", "profiler"])
+def test_debug_configs_turn_loggers_off_and_write_to_a_debug_folder(compose, tmp_path, debug):
+    cfg = compose("train", [f"debug={debug}"])
+    assert cfg.logger is None and build_loggers(cfg, tmp_path) == []
+    assert "lr_monitor" not in [k for k, v in (cfg.callbacks or {}).items() if v is not None]  # it needs a logger
+    assert Path(cfg.output_dir) == Path(cfg.paths.output_dir) / "debug"
+
+
+def test_debug_limit_runs_a_few_batches_of_a_few_epochs(compose, tmp_path):
+    cfg = compose("train", ["experiment=smoke", "debug=limit", f"paths.output_dir={tmp_path}",
+                            f"paths.data_dir={tmp_path / 'data'}"])
+    result = train(cfg)
+    assert result["global_step"] == 3 * 3 and Path(result["run_dir"]).parent.parent == tmp_path / "debug"
+    assert not (Path(result["run_dir"]) / "tensorboard").exists()

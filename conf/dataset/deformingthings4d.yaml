@@ -5,7 +5,7 @@
 # 200,000 uniform + 2 x 100,000 near-surface SDF samples of frame 0, 2,048 condition points; 80/5/15 seeded split.
 name: deformingthings4d
 format: anime
-data_dir: ${oc.env:DT4D_ROOT,data/DeformingThings4D}
+data_dir: ${oc.env:DT4D_ROOT,${paths.data_dir}/DeformingThings4D}
 subsets: [animals]
 cache_dir: ${dataset.data_dir}/../cache/deformingthings4d
 generate: null

@@ -5,7 +5,7 @@
 # train.lst / val.lst / test.lst); without it, a seeded split by subject. docs/data.md lists the differences.
 name: dfaust
 format: dfaust
-data_dir: ${oc.env:DFAUST_ROOT,data/D-FAUST}
+data_dir: ${oc.env:DFAUST_ROOT,${paths.data_dir}/D-FAUST}
 cache_dir: ${dataset.data_dir}/../cache/dfaust
 generate: null
 preprocess:

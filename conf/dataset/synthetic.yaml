@@ -4,9 +4,9 @@
 # the synthetic animals at paper scale (python -m fourd.data.synthetic --preset dt4d writes a paper-sized one).
 name: synthetic
 format: anime
-data_dir: data/synthetic
+data_dir: ${paths.data_dir}/synthetic
 subsets: [animals]
-cache_dir: data/cache/synthetic
+cache_dir: ${paths.data_dir}/cache/synthetic
 generate:
   preset: quickstart
   seed: 0

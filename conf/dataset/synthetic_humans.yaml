@@ -2,8 +2,8 @@
 # for all subjects). 17-frame windows for 4D completion, as on D-FAUST. Quickstart sizes.
 name: synthetic_humans
 format: dfaust
-data_dir: data/synthetic
-cache_dir: data/cache/synthetic_humans
+data_dir: ${paths.data_dir}/synthetic
+cache_dir: ${paths.data_dir}/cache/synthetic_humans
 generate:
   preset: quickstart
   seed: 0

@@ -68,8 +68,9 @@ def _run_or_exit(cfg) -> dict:
 def main() -> None:
     import hydra
 
-    import fourd.config  # noqa: F401  (registers the schemas)
+    import fourd.config  # (registers the schemas)
 
+    fourd.config.load_project_env()  # <project>/.env, before the config is composed
     hydra.main(config_path="../../conf", config_name="preprocess", version_base="1.3")(_run_or_exit)()
 
 

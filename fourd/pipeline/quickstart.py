@@ -1,10 +1,12 @@
 """The quickstart: every stage of the method on the embedded synthetic dataset, in one run folder.
 
-    python -m fourd.pipeline.quickstart [key=value ...]     (keys of conf/quickstart.yaml, OmegaConf dotlist)
+    python -m fourd.pipeline.quickstart [experiment=smoke] [key=value ...]   (keys of conf/quickstart.yaml)
 
 Each training stage is a normal train.py run composed from conf/train.yaml through Hydra's compose API, so what
 the quickstart does is exactly what the command lines do; the run folders are
-``outputs/quickstart/<time>/{sdf,deformation,diffusion}``, the samples and the retargeting example beside them.
+``<paths.output_dir>/quickstart/<time>/{sdf,deformation,diffusion}``, the samples and the retargeting example beside
+them. ``experiment=<name>`` merges ``conf/quickstart/<name>.yaml`` over conf/quickstart.yaml first:
+``experiment=smoke`` is the smoke run (every stage and output in about a minute, ``outputs/smoke/<time>/``).
 """
 
 from __future__ import annotations
@@ -31,8 +33,9 @@ def stage_overrides(cfg, stage: str) -> list:
     benchmarks that train "the quickstart's SDF" all call this."""
     if stage not in STAGES:
         raise ValueError(f"quickstart stage must be one of {STAGES}, got {stage!r}")
-    common = [f"dataset={cfg.dataset}", f"output_dir={cfg.output_dir}", *cfg.common]
-    return common + list(cfg.conditional.overrides if stage == "diffusion_conditional" else cfg[stage])
+    common = [f"dataset={cfg.dataset}"] + ([f"output_dir={cfg.output_dir}"] if cfg.get("output_dir") else [])
+    return common + list(cfg.common) + list(cfg.conditional.overrides if stage == "diffusion_conditional"
+                                            else cfg[stage])
 
 
 def use_checkpoints(cfg) -> dict:
@@ -81,19 +84,24 @@ def _clock(seconds: float) -> str:
     return f"{m}:{s:02d}"
 
 
-def _train(stage_overrides, run_dir: Path, use: str = "best") -> dict:
+def compose_stage(overrides):
+    """The train.py config of a quickstart stage (`stage_overrides`), composed through Hydra's compose API."""
     from hydra import compose, initialize_config_dir
 
+    with initialize_config_dir(str(CONF_DIR), version_base="1.3"):
+        return compose("train", list(overrides))
+
+
+def _train(stage_overrides, run_dir: Path, use: str = "best", lines: int = 20) -> dict:
     from fourd.pipeline.training import train
 
-    with initialize_config_dir(str(CONF_DIR), version_base="1.3"):
-        cfg = compose("train", list(stage_overrides))
+    cfg = compose_stage(stage_overrides)
     t0 = time.perf_counter()
     log.info("%s: training %s epochs (%s)", run_dir.name, cfg.trainer.max_epochs, cfg.model._target_.rsplit(".", 1)[-1])
-    result = train(cfg, run_dir, callbacks=[StageProgress(run_dir.name)])
+    result = train(cfg, run_dir, callbacks=[StageProgress(run_dir.name, lines=lines)])
     result["use"] = (result["best"] or result["last"]) if use == "best" else result["last"]  # no best before validation
     result["seconds"] = round(time.perf_counter() - t0, 1)
-    log.info("%s: %s", run_dir.name, {k: result[k] for k in ("last", "best", "seconds")})
+    log.info("%s: done in %.1f s; the next stages read %s", run_dir.name, result["seconds"], result["use"])
     return result
 
 
@@ -108,19 +116,22 @@ def run(cfg) -> dict:
 
     from fourd.config import claim_run_dir
 
-    root = Path(claim_run_dir(cfg.output_dir, "quickstart"))  # <time>, or <time>_1 ... when that one exists
+    use = use_checkpoints(cfg)
+    first = compose_stage(stage_overrides(cfg, "sdf"))  # the paths and the dataset every stage shares
+    output_dir = cfg.get("output_dir") or first.paths.output_dir
+    root = Path(claim_run_dir(output_dir, cfg.get("run_name") or "quickstart")).resolve()  # <time>, or <time>_1 ...
     summary = {"run_dir": str(root)}
     t_start = time.perf_counter()
-    use = use_checkpoints(cfg)
-    sdf = _train(stage_overrides(cfg, "sdf"), root / "sdf", use["sdf"])
-    deformation = _train(stage_overrides(cfg, "deformation"), root / "deformation", use["deformation"])
+    lines = int(cfg.get("progress_lines", 20))
+    sdf = _train(stage_overrides(cfg, "sdf"), root / "sdf", use["sdf"], lines)
+    deformation = _train(stage_overrides(cfg, "deformation"), root / "deformation", use["deformation"], lines)
     stage1 = [f"model.stage1.sdf={sdf['use']}", f"model.stage1.deformation={deformation['use']}"]
-    diffusion = _train(stage_overrides(cfg, "diffusion") + stage1, root / "diffusion", use["diffusion"])
+    diffusion = _train(stage_overrides(cfg, "diffusion") + stage1, root / "diffusion", use["diffusion"], lines)
     summary["stages"] = {"sdf": sdf, "deformation": deformation, "diffusion": diffusion}
     if cfg.conditional.enabled:
         summary["stages"]["diffusion_conditional"] = _train(
             stage_overrides(cfg, "diffusion_conditional") + stage1,
-            root / "diffusion_conditional", use["diffusion_conditional"])
+            root / "diffusion_conditional", use["diffusion_conditional"], lines)
 
     module = LatentDiffusionModule.load_from_checkpoint(diffusion["use"])
     s = cfg.samples
@@ -139,7 +150,7 @@ def run(cfg) -> dict:
     summary["samples"] = {"generated": len(samples), "with_surface": len(good),
                           "extract_seconds_mean": float(sum(x.extract_seconds for x in samples) / len(samples))}
 
-    dm = FourDDataModule(OmegaConf.load(CONF_DIR / "dataset" / f"{cfg.dataset}.yaml"), progress=False)
+    dm = FourDDataModule(first.dataset, progress=False)
     if cfg.conditional.enabled:
         summary["conditional"] = _conditional_samples(cfg.conditional, summary["stages"]["diffusion_conditional"],
                                                       dm.dataset("test"), root / "conditional")
@@ -199,14 +210,48 @@ def _item_index(dataset, name: str, key: str) -> int:
     return dataset.names.index(name)
 
 
-def main(argv=None) -> None:
-    logging.basicConfig(level=logging.INFO, format="[%(asctime)s][%(name)s] %(message)s")
-    import fourd.config  # noqa: F401  (schemas and resolvers)
+def load_config(argv):
+    """conf/quickstart.yaml, then ``conf/quickstart/<experiment>.yaml`` when ``experiment=<name>`` is given, then the
+    other ``key=value`` arguments. A misspelled key, a value that does not parse or an unknown experiment is a
+    `ConfigError` naming it."""
+    from omegaconf.errors import ConfigKeyError, OmegaConfBaseException
+
+    from fourd.config import ConfigError
 
     base = OmegaConf.load(CONF_DIR / "quickstart.yaml")
     OmegaConf.set_struct(base, True)  # a misspelled key is an error that names it
-    cfg = OmegaConf.merge(base, OmegaConf.from_dotlist(list(argv or sys.argv[1:])))
-    run(cfg)
+    try:
+        given = OmegaConf.from_dotlist(list(argv))
+    except Exception as exc:  # noqa: BLE001 - YAML's errors of a value that does not parse
+        raise ConfigError("quickstart arguments", list(argv), f"do not parse as key=value "
+                                                              f"({str(exc).splitlines()[0]})") from None
+    name = given.get("experiment")
+    layers = [base]
+    if name is not None:
+        overlay = CONF_DIR / "quickstart" / f"{name}.yaml"
+        if not overlay.is_file():
+            names = sorted(p.stem for p in (CONF_DIR / "quickstart").glob("*.yaml"))
+            raise ConfigError("experiment", name, f"no conf/quickstart/{name}.yaml; the quickstart's experiments are "
+                                                  f"{', '.join(names)}")
+        layers.append(OmegaConf.load(overlay))
+    try:
+        return OmegaConf.merge(*layers, given)
+    except ConfigKeyError as exc:
+        raise ConfigError(str(exc.full_key), None, "is not a key of conf/quickstart.yaml") from None
+    except OmegaConfBaseException as exc:
+        raise ConfigError(str(exc.full_key), None, str(exc.msg).splitlines()[0]) from None
+
+
+def main(argv=None) -> None:
+    import fourd.config  # (schemas and resolvers)
+    from fourd.pipeline import quiet
+    from fourd.pipeline.cli import run_entry
+
+    fourd.config.load_project_env()
+    logging.basicConfig(level=logging.INFO, format="[%(asctime)s][%(name)s] %(message)s")
+    cfg = run_entry(load_config, sys.argv[1:] if argv is None else argv)
+    quiet.configure(cfg.get("verbose", False))
+    run_entry(run, cfg)
 
 
 if __name__ == "__main__":

@@ -16,7 +16,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from fourd.checkpoints import CheckpointError, instantiate, read_checkpoint, regular_file, weights_mismatch
-from fourd.config import ConfigError, claim_run_dir
+from fourd.config import ConfigError, claim_run_dir, resume_folder
 from fourd.pipeline.resume import resume_state
 from fourd.systems.base import NonFiniteLossError
 
@@ -33,16 +33,15 @@ def run_directory(cfg: DictConfig) -> Path:
     return Path(claim_run_dir(cfg.output_dir, cfg.run_name, create=False))
 
 
-def resolve_checkpoint(ckpt_path: Optional[str], cfg: DictConfig, run_dir: Path) -> Optional[str]:
+def resolve_checkpoint(ckpt_path: Optional[str], cfg: DictConfig) -> Optional[str]:
     """``"last"`` -> newest ``last.ckpt`` among this run name's folders; a run folder -> its last.ckpt; a file."""
     if ckpt_path in (None, ""):
         return None
-    if ckpt_path == "last":
-        candidates = [p for p in (Path(cfg.output_dir) / cfg.run_name).glob("*/checkpoints/last.ckpt")
-                      if run_dir.resolve() not in p.resolve().parents]
-        if not candidates:
+    if ckpt_path == "last":  # the folder Hydra's run folder resolved to (fourd.config.resume_folder)
+        folder = resume_folder(cfg.output_dir, cfg.run_name, "last")
+        if folder is None:
             raise FileNotFoundError(f"ckpt_path=last: no {Path(cfg.output_dir) / cfg.run_name}/*/checkpoints/last.ckpt to resume")
-        return str(max(candidates, key=lambda p: p.stat().st_mtime))
+        return str(Path(folder) / "checkpoints" / "last.ckpt")
     path = Path(ckpt_path)
     if path.is_dir():
         path = path / "checkpoints" / "last.ckpt"
@@ -274,6 +273,8 @@ def trainer_arguments(cfg: DictConfig) -> dict:
         if arg not in accepted:
             raise ConfigError(f"trainer.{key}", value, "is not a lightning.Trainer argument")
         args[arg] = value
+    if not cfg.get("verbose", False):
+        args.setdefault("enable_model_summary", False)  # fourd logs its own one-line summary (fourd.pipeline.quiet)
     return args
 
 
@@ -334,27 +335,29 @@ def flat_hyperparameters(cfg: DictConfig) -> dict:
     return out
 
 
-def log_hyperparameters(trainer: L.Trainer, cfg: DictConfig) -> None:
-    """Every logger records the run config; TensorBoard also opens its hparams session with ``hp_metric``."""
+def log_hyperparameters(trainer: L.Trainer, cfg: DictConfig, *, resumed: bool = False) -> None:
+    """Every logger records the run config; TensorBoard also opens its hparams session with ``hp_metric`` (a resumed
+    run continues the session its run folder already has: no second one, no ``hp_metric`` NaN at step 0)."""
     from lightning.pytorch.loggers import TensorBoardLogger
 
     params = flat_hyperparameters(cfg)
     for logger in trainer.loggers:
-        if isinstance(logger, TensorBoardLogger):
+        if isinstance(logger, TensorBoardLogger) and not resumed:
             logger.log_hyperparams(params, metrics={"hp_metric": float("nan")})
         else:
             logger.log_hyperparams(params)
 
 
 def record_choices(cfg: DictConfig) -> None:
-    """Write the config-group choices of this Hydra run (``experiment``, ``debug``, ``hparams_search``) into ``cfg``,
+    """Write the config-group choices of this Hydra run (``experiment``, ``smoke``, ``debug``, ``hparams_search``) into
+    ``cfg``,
     so the saved config.yaml names them (their files are ``@package _global_`` overlays that set no key of their own)."""
     from hydra.core.hydra_config import HydraConfig
 
     if not HydraConfig.initialized():
         return
     choices = HydraConfig.get().runtime.choices
-    for key in ("experiment", "debug", "hparams_search"):
+    for key in ("experiment", "smoke", "debug", "hparams_search"):
         if key in cfg and cfg.get(key) is None and choices.get(key) is not None:
             cfg[key] = choices[key]
 
@@ -426,28 +429,32 @@ def configure_torch(hardware) -> None:
 
 def train(cfg: DictConfig, run_dir: Optional[Path] = None, *, callbacks=()) -> dict:
     """Train ``cfg.model`` on ``cfg.dataset``; returns ``{"run_dir", "last", "best", "metrics", "global_step",
-    "optimized_metric", "optimized_metric_name"}`` (``optimized_metric``: the last value of ``cfg.optimized_metric``,
-    by default the model's validation metric, or None if it was never logged). ``callbacks``: more Lightning
-    callbacks for the Trainer (the quickstart's progress lines).
+    "epochs", "optimized_metric", "optimized_metric_name", "test_metrics"}`` (absolute paths; ``optimized_metric``:
+    the last value of ``cfg.optimized_metric``, by default the model's validation metric, or None if it was never
+    logged; ``test_metrics``: those of ``train.test_after_fit``, else None). ``callbacks``: more Lightning callbacks
+    for the Trainer (the quickstart's progress lines).
 
     Everything the config and a resume checkpoint can get wrong is checked before the run folder is written: the
     settings, the checkpoint (`read_resume_checkpoint`; what of it reaches Lightning: `fourd.pipeline.resume`),
-    the network, optimiser, data splits and Trainer. A NaN or infinite loss raises `NonFiniteLossError` (with the
-    path of the last good checkpoint in the log).
+    the network, optimiser, loggers, callbacks and Trainer, then the data splits. A NaN or infinite loss raises
+    `NonFiniteLossError` (with the path of the last good checkpoint in the log).
     """
     from fourd.checkpoints import set_checkpoint_limit
     from fourd.config import check_train_config
+    from fourd.pipeline import quiet
+    from fourd.pipeline.config_tree import print_config_tree, write_config_tree
 
+    quiet.configure(cfg.get("verbose", False))
     check_train_config(cfg)
     set_checkpoint_limit(cfg.limits.checkpoint_gib)
-    run_dir = Path(run_dir) if run_dir is not None else run_directory(cfg)
+    run_dir = Path(os.path.realpath(run_dir if run_dir is not None else run_directory(cfg)))
     record_choices(cfg)
-    ckpt = resolve_checkpoint(cfg.ckpt_path, cfg, run_dir)
+    ckpt = resolve_checkpoint(cfg.ckpt_path, cfg)
     resumed = read_resume_checkpoint(ckpt, cfg) if ckpt is not None else None
     configure_torch(cfg.hardware)
     for key in ("optimizer", "scheduler"):
         check_factory_settings(cfg.model.get(key), f"model.{key}")
-    L.seed_everything(cfg.seed, workers=True)
+    L.seed_everything(cfg.seed, workers=True, verbose=False)
     module = build_module(cfg, resumed, ckpt or "")
     optimizers, schedulers = fresh_optimizers(module)
     check_sampler_setting(cfg, module)
@@ -456,18 +463,8 @@ def train(cfg: DictConfig, run_dir: Optional[Path] = None, *, callbacks=()) -> d
         check_epochs_left(resumed, ckpt, cfg)
         if Path(ckpt).parent.name == "checkpoints":
             # resume inside the checkpoint's own run folder: TensorBoard curves and best-checkpoint tracking continue
-            run_dir = Path(ckpt).parent.parent
+            run_dir = Path(os.path.realpath(Path(ckpt).parent.parent))
             log.info("resuming %s in its run folder %s", ckpt, run_dir)
-    encoding = None
-    if hasattr(module, "latents_file"):  # stage 2: encode the dataset with the frozen stage 1 first
-        from fourd.data.datamodule import FourDDataModule
-
-        module.latents_file = module.latents_file or str(run_dir / "latents.npz")
-        encoding = FourDDataModule(cfg.dataset, seed=cfg.seed, progress=False)
-        check_splits(cfg, encoding)
-    datamodule = build_datamodule(cfg, module)
-    if encoding is None:
-        check_splits(cfg, datamodule)
     io = None
     if resumed is not None:
         from fourd.pipeline.resume import ResumeCheckpointIO
@@ -478,6 +475,16 @@ def train(cfg: DictConfig, run_dir: Optional[Path] = None, *, callbacks=()) -> d
         io.hand_over(ckpt, resume_state(resumed, ckpt, trainer, optimizers, schedulers))
         del resumed
     del optimizers, schedulers
+    encoding = None
+    if hasattr(module, "latents_file"):  # stage 2: encode the dataset with the frozen stage 1 first
+        from fourd.data.datamodule import FourDDataModule
+
+        module.latents_file = module.latents_file or str(run_dir / "latents.npz")
+        encoding = FourDDataModule(cfg.dataset, seed=cfg.seed, progress=False)
+        check_splits(cfg, encoding)
+    datamodule = build_datamodule(cfg, module)
+    if encoding is None:
+        check_splits(cfg, datamodule)
     # ---- nothing above wrote into the run folder; from here on the run exists
     run_dir.mkdir(parents=True, exist_ok=True)
     name = "config.yaml" if ckpt is None else f"config-resumed-{time.strftime('%Y%m%d-%H%M%S')}.yaml"
@@ -487,14 +494,19 @@ def train(cfg: DictConfig, run_dir: Optional[Path] = None, *, callbacks=()) -> d
             break
         config_file = run_dir / f"{Path(name).stem}_{k}.yaml"
     config_file.write_text(OmegaConf.to_yaml(cfg, resolve=True))
+    tree = write_config_tree(cfg, run_dir / config_file.name.replace("config", "config_tree", 1).replace(".yaml", ".txt"))
+    if cfg.get("print_config", True):
+        print_config_tree(tree)
+    log.info("%s", quiet.model_summary(module))
     if encoding is not None:
         from fourd.pipeline.encoding import ensure_latents
 
         ensure_latents(module.latents_file, module.stage1, encoding)
-    log_hyperparameters(trainer, cfg)
+    log_hyperparameters(trainer, cfg, resumed=ckpt is not None)
     last = run_dir / "checkpoints" / "last.ckpt"
     try:
-        trainer.fit(module, datamodule=datamodule, ckpt_path=ckpt, weights_only=True)
+        with quiet.fit_warnings(module, resumed=ckpt is not None):
+            trainer.fit(module, datamodule=datamodule, ckpt_path=ckpt, weights_only=True)
     except NonFiniteLossError:
         log.error("stopped: non-finite loss; last good checkpoint: %s", last if last.exists() else "none yet")
         raise
@@ -503,13 +515,47 @@ def train(cfg: DictConfig, run_dir: Optional[Path] = None, *, callbacks=()) -> d
     saved_at_end = trainer.current_epoch == trainer.max_epochs and trainer.max_epochs % n == 0
     if trainer.global_step > 0 and not cfg.trainer.fast_dev_run and not saved_at_end:
         trainer.save_checkpoint(last)  # stopped mid-epoch (max_steps) or after an epoch that was not a multiple of n
-    metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if torch.is_tensor(v) and v.numel() == 1}
+    metrics = scalar_metrics(trainer)
     name = optimized_metric_name(cfg, module.monitor)
     if cfg.get("optimized_metric") and name not in metrics and not cfg.trainer.fast_dev_run:
         raise ConfigError("optimized_metric", name, f"was never logged; logged metrics: {sorted(metrics)}")
-    return {"run_dir": str(run_dir), "last": str(last) if last.exists() else None, "best": best or None,
-            "metrics": metrics, "global_step": trainer.global_step,
-            "optimized_metric": metrics.get(name), "optimized_metric_name": name}
+    test_metrics = None
+    if cfg.get("train", {}).get("test_after_fit", False):
+        test_metrics = test_after_fit(trainer, module, datamodule, best or None)
+    return {"run_dir": str(run_dir), "last": str(last) if last.exists() else None,
+            "best": os.path.realpath(best) if best else None, "metrics": metrics,
+            "global_step": trainer.global_step, "epochs": trainer.current_epoch,
+            "optimized_metric": metrics.get(name), "optimized_metric_name": name, "test_metrics": test_metrics}
+
+
+def scalar_metrics(trainer: L.Trainer) -> dict:
+    """The trainer's logged scalar metrics as floats."""
+    return {k: float(v) for k, v in trainer.callback_metrics.items() if torch.is_tensor(v) and v.numel() == 1}
+
+
+def test_after_fit(trainer: L.Trainer, module: L.LightningModule, datamodule, best: Optional[str]) -> dict:
+    """``train.test_after_fit``: ``trainer.test`` on the test split, with the weights of the best checkpoint (read
+    back through `fourd.checkpoints.read_checkpoint`, as any checkpoint is) or, without one, the final weights;
+    returns the ``test/<name>`` metrics."""
+    if best:
+        module.load_state_dict(read_checkpoint(best)["state_dict"])
+        log.info("testing the best checkpoint %s on the test split", best)
+    else:
+        log.info("testing the final weights on the test split (no best checkpoint)")
+    trainer.test(module, datamodule=datamodule, verbose=False)
+    return {k: v for k, v in scalar_metrics(trainer).items() if k.startswith("test/")}
+
+
+def done_line(result: dict) -> str:
+    """The one line train.py logs at the end: the run folder, its optimized metric, steps, the checkpoints (the whole
+    result is in the run folder's config and loggers)."""
+    value = result.get("optimized_metric")
+    metric = f"{result.get('optimized_metric_name')} {value:.4g}" if value is not None else "no validation metric"
+    parts = [str(result["run_dir"]), metric, f"{result.get('global_step')} steps"]
+    if result.get("test_metrics"):
+        parts.append(", ".join(f"{k} {v:.4g}" for k, v in sorted(result["test_metrics"].items())))
+    parts.append(f"best {result['best']}" if result.get("best") else f"last {result.get('last')}")
+    return "; ".join(parts)
 
 
 def check_sampler_setting(cfg: DictConfig, module) -> None:
@@ -528,6 +574,8 @@ def check_splits(cfg: DictConfig, datamodule) -> None:
 
     datamodule.setup()
     parts = ["train"] + ([] if cfg.trainer.limit_val_batches == 0 else ["val"])
+    if cfg.get("train", {}).get("test_after_fit", False):
+        parts.append("test")
     for part in parts:
         if len(datamodule.dataset(part)) == 0:
             raise DatasetError(f"dataset {cfg.dataset.name!r}: its {part!r} split is empty (dataset.split, "

@@ -44,6 +44,9 @@ def run_command(cfg: DictConfig, run_dir: Optional[Path] = None) -> dict:
     from fourd.checkpoints import set_checkpoint_limit
     from fourd.config import check_evaluate_config
 
+    if cfg.get("command") is None:
+        raise ConfigError("command", None, "required: pick what to run with command=<name>, one of "
+                                           f"{', '.join(command_names())} (conf/command/<name>.yaml)")
     name = cfg.command.name
     try:
         module = importlib.import_module(f"fourd.pipeline.commands.{name}")
@@ -62,6 +65,12 @@ def run_command(cfg: DictConfig, run_dir: Optional[Path] = None) -> dict:
 
     write_json(run_dir / "summary.json", result)
     return result
+
+
+def command_names() -> list:
+    """The commands evaluate.py can run: the names of conf/command/*.yaml."""
+    conf = Path(__file__).resolve().parents[3] / "conf" / "command"
+    return sorted(p.stem for p in conf.glob("*.yaml"))
 
 
 # ------------------------------------------------------------------------------------------ settings
