@@ -288,3 +288,42 @@ def test_debug_limit_runs_a_few_batches_of_a_few_epochs(compose, tmp_path):
     result = train(cfg)
     assert result["global_step"] == 3 * 3 and Path(result["run_dir"]).parent.parent == tmp_path / "debug"
     assert not (Path(result["run_dir"]) / "tensorboard").exists()
+
+
+# ------------------------------------------------------------------------------------------------------ resume
+def _train_py(args, env):
+    return subprocess.run([sys.executable, "train.py", *map(str, args)], cwd=REPO, capture_output=True, text=True,
+                          timeout=600, env=env)
+
+
+def test_resume_continues_in_its_own_run_folder(tmp_path):
+    """ckpt_path=last (and a run folder) resumes in that run folder: no second folder, the Hydra files of the resume
+    in .hydra/resumed-<time>/, its log appended to the folder's train.log, no "not empty" warning, one TensorBoard
+    hparams session."""
+    import os
+
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "HYDRA_FULL_ERROR": "0", "FOURD_OUTPUT_DIR": str(tmp_path / "out"),
+           "FOURD_DATA_DIR": str(tmp_path / "data")}
+    first = _train_py(["experiment=smoke", "trainer.max_epochs=2", "print_config=false"], env)
+    assert first.returncode == 0, first.stderr[-3000:]
+    runs = tmp_path / "out" / "smoke" / "sdf"
+    (run,) = runs.iterdir()
+    log_before = (run / "train.log").read_text()
+    for ckpt, epochs in (("last", 3), (run, 4)):
+        again = _train_py(["experiment=smoke", f"trainer.max_epochs={epochs}", f"ckpt_path={ckpt}",
+                           "print_config=false"], env)
+        assert again.returncode == 0, again.stderr[-3000:]
+        assert list(runs.iterdir()) == [run]
+        assert "exists and is not empty" not in again.stdout + again.stderr
+    assert (run / ".hydra" / "config.yaml").is_file() and len(list((run / ".hydra").glob("resumed-*"))) == 2
+    log = (run / "train.log").read_text()
+    assert log.startswith(log_before) and log.count("resuming") == 2
+    assert len(list(run.glob("config-resumed-*.yaml"))) == 2
+    sessions = [p for p in (run / "tensorboard").rglob("events.out.tfevents.*")]
+    hparams = 0
+    from tensorboard.backend.event_processing.event_file_loader import EventFileLoader
+
+    for events in sessions:
+        for event in EventFileLoader(str(events)).Load():
+            hparams += any(v.tag == "_hparams_/session_start_info" for v in event.summary.value)
+    assert hparams == 1

@@ -301,3 +301,26 @@ def test_a_bug_is_not_hidden(tmp_path, capsys):
 
     with pytest.raises(KeyError):
         run_entry(buggy)
+
+
+def test_train_py_missing_logger_package_is_one_line_before_any_data_is_made(tmp_path):
+    import importlib.util
+
+    if importlib.util.find_spec("wandb") is not None:
+        pytest.skip("wandb is installed")
+    out, data = tmp_path / "out", tmp_path / "data"
+    res = _script(["train.py", "experiment=smoke", "logger=wandb", f"paths.output_dir={out}",
+                   f"paths.data_dir={data}"], tmp_path)
+    assert res.returncode == 2, res.stderr[-3000:]
+    assert res.stderr.strip().startswith("configuration error: logger.wandb=") and "\n" not in res.stderr.strip()
+    assert _tree(out) == [] and not data.exists()  # refused before the data is generated or preprocessed
+
+
+def test_evaluate_py_without_a_command_names_the_commands(tmp_path):
+    out = tmp_path / "out"
+    res = _script(["evaluate.py", f"output_dir={out}"], tmp_path)
+    assert res.returncode == 2, res.stderr[-3000:]
+    line = res.stderr.strip()
+    assert line.startswith("configuration error: command=None: required: pick what to run with command=<name>")
+    assert all(name in line for name in ("sample", "encode", "retarget", "gallery")) and "\n" not in line
+    assert _tree(out) == []
