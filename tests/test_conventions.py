@@ -188,7 +188,9 @@ def _job_folders(output_dir: Path) -> list:
 def test_optuna_sweep_two_trials(tmp_path, anime_dir):
     if not _has("hydra_plugins.hydra_optuna_sweeper"):
         pytest.skip("hydra-optuna-sweeper is not installed (pip install -e '.[sweep]')")
-    _run_train(_tiny(anime_dir, tmp_path) + ["hparams_search=sdf_optuna", "hydra.sweeper.n_trials=2"], tmp_path / "log")
+    out = _run_train(_tiny(anime_dir, tmp_path) + ["hparams_search=sdf_optuna", "hydra.sweeper.n_trials=2"],
+                     tmp_path / "log")
+    assert "alembic" not in out.stdout + out.stderr  # its plugin lines at INFO, shown with verbose=true
     jobs = _job_folders(tmp_path / "out")
     assert [j.name for j in jobs] == ["0", "1"]
     configs = [yaml.safe_load((j / "config.yaml").read_text()) for j in jobs]
@@ -327,3 +329,49 @@ def test_resume_continues_in_its_own_run_folder(tmp_path):
         for event in EventFileLoader(str(events)).Load():
             hparams += any(v.tag == "_hparams_/session_start_info" for v in event.summary.value)
     assert hparams == 1
+
+
+# ------------------------------------------------------------------------------------------------------ noise
+NOISE = ("litlogger", "LeafSpec", "FLOPs", "Modules in train mode", "%|")
+
+
+@pytest.mark.parametrize("verbose", [False, True])
+def test_quiet_by_default_and_everything_with_verbose(tmp_path, verbose):
+    import os
+
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "HYDRA_FULL_ERROR": "0", "FOURD_OUTPUT_DIR": str(tmp_path / "out"),
+           "FOURD_DATA_DIR": str(tmp_path / "data")}
+    res = _train_py(["experiment=smoke", "trainer.max_epochs=1", "trainer.progress_bar=false", "print_config=false",
+                     f"verbose={str(verbose).lower()}"], env)
+    assert res.returncode == 0, res.stderr[-3000:]
+    text = res.stdout + res.stderr
+    shown = [n for n in NOISE if n in text]
+    if verbose:
+        assert {"FLOPs", "Modules in train mode"} <= set(shown), text[-3000:]  # Lightning's own summary
+    else:
+        assert shown == [], text[-3000:]
+        assert "SDFModule: 28.0 K parameters" in text  # fourd's one-line summary instead
+    done = [line for line in text.splitlines() if "] - done: " in line]
+    assert len(done) == 1 and len(done[0]) < 400
+
+
+def test_frozen_stage1_in_eval_mode_is_expected_anything_else_is_not():
+    import torch.nn as nn
+
+    from fourd.pipeline.quiet import eval_modules_expected
+
+    system = nn.Module()
+    system.stage1, system.prior = nn.Linear(2, 2).eval(), nn.Linear(2, 2)
+    assert eval_modules_expected(system)
+    system.prior.eval()
+    assert not eval_modules_expected(system)
+    assert not eval_modules_expected(nn.Linear(2, 2).eval())
+
+
+def test_checkpoint_paths_of_a_run_are_absolute(compose, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    cfg = compose("train", ["experiment=smoke", "trainer.max_epochs=2", "output_dir=relative_out",
+                            f"paths.data_dir={tmp_path / 'data'}", "logger=csv"])
+    result = train(cfg)
+    assert all(Path(result[k]).is_absolute() and Path(result[k]).is_file() for k in ("last", "best"))
+    assert Path(result["run_dir"]).is_absolute()

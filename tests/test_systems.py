@@ -145,7 +145,8 @@ def test_validation_writes_tensorboard_images(tiny_checkpoints):
         acc = EventAccumulator(str(tiny_checkpoints["root"] / stage / "tensorboard"))
         acc.Reload()
         tags[stage] = set(acc.Tags()["images"]) | set(acc.Tags()["scalars"])
-    assert {"val/sdf_l1", "val/iou", "val/chamfer_l1", "train/loss_epoch", "train/lr"} <= tags["sdf"]
+    assert {"val/sdf_l1", "val/iou", "val/chamfer_l1", "train/loss_epoch", "lr-Adam"} <= tags["sdf"]
+    assert not any(t.endswith("/lr") for t in tags["sdf"])  # the learning rate once, by the lr monitor
     assert {"val/correspondence", "val/sequence", "val/skinning"} <= tags["deformation"]
 
 

@@ -45,6 +45,7 @@ import logging
 import multiprocessing as mp
 import os
 import stat
+import sys
 import time
 import zlib
 import zipfile
@@ -620,7 +621,10 @@ def _preprocess_locked(ds: DatasetConfig, root: Path, items_dir: Path, progress:
         from tqdm import tqdm
 
         jobs = [(ref, items_dir, ds) for ref in todo]
-        bar = tqdm(total=len(jobs), desc=f"preprocess {ds.name}", unit="seq", disable=not progress)
+        # a bar on a terminal only: redrawn into a log file or a pipe it becomes one long line (the summary below
+        # is logged either way)
+        bar = tqdm(total=len(jobs), desc=f"preprocess {ds.name}", unit="seq",
+                   disable=not progress or not sys.stderr.isatty())
         if ds.preprocess_workers > 1 and len(jobs) > 1:
             ctx = mp.get_context("spawn")
             with ctx.Pool(min(ds.preprocess_workers, len(jobs))) as pool:

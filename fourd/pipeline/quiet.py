@@ -13,7 +13,8 @@ What is left out, and why it is noise in a fourd run:
 * "Checkpoint directory ... exists and is not empty" when a run is resumed in its own folder (it must be);
 * alembic's "setup plugin" INFO lines when Optuna is imported (conf/train.yaml's ``hydra.*_logging``).
 
-Progress bars that would become one long line in a log file are `fourd.data.progress`'s concern.
+The preprocessing progress bar is drawn on a terminal only (`fourd.data.preprocess`): in a log file it becomes one
+long line.
 """
 
 from __future__ import annotations

@@ -139,10 +139,7 @@ class BaseModule(L.LightningModule):
             name = prefix + name[len("val/"):]
         super().log(name, value, *args, **kwargs)
 
-    def on_train_epoch_start(self) -> None:
-        opt = self.optimizers()
-        opt = opt[0] if isinstance(opt, list) else opt
-        self.log("train/lr", opt.param_groups[0]["lr"], on_step=False, on_epoch=True, batch_size=1, sync_dist=True)
+    # the learning rate is logged once, by Lightning's LearningRateMonitor (callbacks.lr_monitor: lr-<optimizer>)
 
 
 def cls_of(config: Dict[str, Any]) -> type:
