@@ -375,3 +375,32 @@ def test_checkpoint_paths_of_a_run_are_absolute(compose, tmp_path, monkeypatch):
     result = train(cfg)
     assert all(Path(result[k]).is_absolute() and Path(result[k]).is_file() for k in ("last", "best"))
     assert Path(result["run_dir"]).is_absolute()
+
+
+# ------------------------------------------------------------------------------- tags, config tree, test stage
+def test_tags_reach_the_config_the_loggers_and_wandb(compose, tmp_path, capsys):
+    cfg = compose("train", ["experiment=smoke", "trainer.max_epochs=1", "tags=[baseline,cpu]", "logger=csv",
+                            f"output_dir={tmp_path}", f"paths.data_dir={tmp_path / 'data'}"])
+    assert list(compose("train", ["logger=wandb", "tags=[a,b]"]).logger.wandb.tags) == ["a", "b"]
+    run = Path(train(cfg, tmp_path / "run")["run_dir"])
+    assert yaml.safe_load((run / "config.yaml").read_text())["tags"] == ["baseline", "cpu"]
+    assert "baseline" in str(yaml.safe_load((run / "csv" / "hparams.yaml").read_text())["tags"])
+    # the config tree: saved in the run folder and printed (print_config=true, the default)
+    tree = (run / "config_tree.txt").read_text()
+    assert all(section in tree for section in ("model", "dataset", "trainer", "paths")) and "baseline" in tree
+    assert tree in capsys.readouterr().out
+    with pytest.raises(Exception, match="tags=abc"):  # a bare string is not a list: refused at composition
+        compose("train", ["tags=abc"])
+    with pytest.raises(ConfigError, match=r"tags=\['a', ' '\]: must be a list of non-empty strings"):
+        train(compose("train", ["tags=[a,' ']"]), tmp_path / "bad")
+
+
+def test_test_after_fit_logs_the_test_split_metrics(compose, tmp_path):
+    cfg = compose("train", ["experiment=smoke", "trainer.max_epochs=2", "train.test_after_fit=true", "logger=csv",
+                            f"output_dir={tmp_path}", f"paths.data_dir={tmp_path / 'data'}", "print_config=false"])
+    result = train(cfg, tmp_path / "run")
+    assert set(result["test_metrics"]) >= {"test/sdf_l1"} and result["optimized_metric_name"] == "val/sdf_l1"
+    assert "test/sdf_l1" in (tmp_path / "run" / "csv" / "metrics.csv").read_text().splitlines()[0]
+    assert train(compose("train", ["experiment=smoke", "trainer.max_epochs=1", f"output_dir={tmp_path}",
+                                   f"paths.data_dir={tmp_path / 'data'}", "print_config=false"]),
+                 tmp_path / "run2")["test_metrics"] is None

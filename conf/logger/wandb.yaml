@@ -3,5 +3,6 @@ wandb:
   _target_: lightning.pytorch.loggers.WandbLogger
   project: fourd
   name: ${run_name}
+  tags: ${tags}            # the run's tags (tags=[baseline,cpu])
   offline: false
   log_model: false
