@@ -12,14 +12,35 @@ from fourd.data.formats import MeshSequence, write_anime, write_dfaust, write_me
 
 CONF_DIR = str(Path(__file__).resolve().parents[1] / "conf")
 
-TINY_PREPROCESS = dict(
-    num_vertices=256,
-    num_uniform=2000,
-    num_surface=1000,
-    num_condition_points=512,
-    num_input_points=64,
-    num_occupancy_points=1024,
-)
+#: the tiny sizes are stated once, in the smoke group (conf/smoke/: smoke=tiny); the tests read them from there
+SMOKE_DIR = Path(__file__).resolve().parents[1] / "conf" / "smoke"
+
+
+def _smoke_node(file: str, *keys: str) -> dict:
+    import yaml
+
+    node = yaml.safe_load((SMOKE_DIR / file).read_text())
+    for key in keys:
+        node = node[key]
+    return node
+
+
+def _override_value(value) -> str:
+    if isinstance(value, bool):
+        return str(value).lower()
+    if isinstance(value, (list, tuple)):
+        return "[" + ",".join(map(_override_value, value)) + "]"
+    return str(value)
+
+
+def smoke_overrides(file: str, *keys: str, leave_out=()) -> list:
+    """``<keys>.<name>=<value>`` overrides of the plain values of one section of a conf/smoke/ file."""
+    prefix = ".".join(keys)
+    return [f"{prefix}.{k}={_override_value(v)}" for k, v in _smoke_node(file, *keys).items()
+            if not isinstance(v, dict) and k not in leave_out]
+
+
+TINY_PREPROCESS = dict(_smoke_node("common/tiny_common.yaml", "dataset", "preprocess"))
 
 
 def moving_shape(kind: str, T: int, seed: int) -> MeshSequence:
@@ -149,24 +170,22 @@ def compose():
 
 
 # ------------------------------------------------------------------------------------------ trained tiny stages
-TINY_NET = [
-    "model.net.plane_channels=8", "model.net.plane_resolution=8", "model.net.encoder_hidden=16",
-    "model.net.encoder_blocks=2", "model.net.encoder_unet=false",
-]
-TINY_SDF = TINY_NET + ["model.net.latent_dim=16", "model.net.ae_channels=[16]", "model.net.decoder_layers=3",
-                       "model.net.decoder_hidden=32", "callbacks.sdf_meshes.resolution=16",
-                       "callbacks.sdf_meshes.every_n_epochs=1", "callbacks.sdf_meshes.chamfer_points=500"]
-TINY_DEFORMATION = TINY_NET + ["model.net.num_parts=4", "model.net.classifier_hidden=[16]",
-                               "model.net.motion.latent_dim=8", "model.net.motion.decoder_layers=3",
-                               "model.net.motion.decoder_hidden=32", "callbacks.deformation_pictures.every_n_epochs=1"]
+# the smoke group's network sizes (conf/smoke/model/, conf/smoke/motion/); the tests draw their pictures at every
+# validation (every_n_epochs=1), the smoke run at its first only
+TINY_SDF = smoke_overrides("model/tiny_sdf.yaml", "model", "net") + [
+    "callbacks.sdf_meshes.resolution=16", "callbacks.sdf_meshes.every_n_epochs=1",
+    "callbacks.sdf_meshes.chamfer_points=500"]
+_TINY_RIG = smoke_overrides("model/tiny_deformation.yaml", "model", "net")
+TINY_DEFORMATION = _TINY_RIG + smoke_overrides("motion/tiny_learned.yaml", "model", "net", "motion") + [
+    "callbacks.deformation_pictures.every_n_epochs=1"]
 #: the closed-form keyframe code at tiny size, in place of the learned code's settings of TINY_DEFORMATION
-TINY_KEYFRAMES = TINY_NET + ["model.net.num_parts=4", "model.net.classifier_hidden=[16]", "motion=keyframes",
-                             "model.net.motion.keyframes=3", "callbacks.deformation_pictures.every_n_epochs=1"]
-TINY_DIFFUSION = ["model.prior.width=32",
-                  "model.prior.depth=2", "model.prior.heads=2", "model.condition_encoder.out_dim=16",
-                  "model.condition_encoder.num_tokens=4", "model.condition_encoder.hidden=16",
-                  "model.sampler.steps=4", "callbacks.diffusion_samples.every_n_epochs=1",
-                  "callbacks.diffusion_samples.resolution=16"]
+TINY_KEYFRAMES = _TINY_RIG + ["motion=keyframes"] + smoke_overrides("motion/tiny_keyframes.yaml", "model", "net",
+                                                                    "motion") + [
+    "callbacks.deformation_pictures.every_n_epochs=1"]
+TINY_DIFFUSION = (smoke_overrides("model/tiny_diffusion.yaml", "model", "prior")
+                  + smoke_overrides("model/tiny_diffusion.yaml", "model", "condition_encoder")
+                  + smoke_overrides("model/tiny_diffusion.yaml", "model", "sampler")
+                  + ["callbacks.diffusion_samples.every_n_epochs=1", "callbacks.diffusion_samples.resolution=16"])
 
 
 def tiny_train_overrides(data_dir, cache_dir, output_dir, dataset="deformingthings4d") -> list:
