@@ -7,7 +7,7 @@ defaults:
   - _self_
 
 output_dir: ${paths.output_dir}
-verbose: false            # true: every warning and progress bar of the libraries, unfiltered
+verbose: false            # true: every warning of the libraries, unfiltered (fourd/pipeline/quiet.py)
 
 hydra:
   run:

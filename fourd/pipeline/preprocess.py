@@ -23,6 +23,9 @@ log = logging.getLogger(__name__)
 
 def run(cfg) -> dict:
     """Generate (if configured), preprocess, split, and write a preview strip into the current run folder."""
+    from fourd.pipeline import quiet
+
+    quiet.configure(cfg.get("verbose", False))
     ds = as_dataset_config(cfg.dataset)
     root = preprocess_dataset(ds)
     index = json.loads((root / "index.json").read_text())

@@ -43,6 +43,9 @@ def run_command(cfg: DictConfig, run_dir: Optional[Path] = None) -> dict:
     """Run ``cfg.command`` into ``run_dir`` (default: the Hydra run folder) and write ``summary.json`` there."""
     from fourd.checkpoints import set_checkpoint_limit
     from fourd.config import check_evaluate_config
+    from fourd.pipeline import quiet
+
+    quiet.configure(cfg.get("verbose", False))
 
     if cfg.get("command") is None:
         raise ConfigError("command", None, "required: pick what to run with command=<name>, one of "
