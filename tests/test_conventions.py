@@ -13,6 +13,7 @@ import pytest
 import yaml
 
 from conftest import TINY_SDF, tiny_train_overrides
+from fourd.config import ConfigError
 from fourd.pipeline.training import build_callbacks, build_loggers, build_trainer, ddp_child_argv, train
 
 REPO = Path(__file__).resolve().parents[1]
@@ -187,7 +188,9 @@ def _job_folders(output_dir: Path) -> list:
 def test_optuna_sweep_two_trials(tmp_path, anime_dir):
     if not _has("hydra_plugins.hydra_optuna_sweeper"):
         pytest.skip("hydra-optuna-sweeper is not installed (pip install -e '.[sweep]')")
-    _run_train(_tiny(anime_dir, tmp_path) + ["hparams_search=sdf_optuna", "hydra.sweeper.n_trials=2"], tmp_path / "log")
+    out = _run_train(_tiny(anime_dir, tmp_path) + ["hparams_search=sdf_optuna", "hydra.sweeper.n_trials=2"],
+                     tmp_path / "log")
+    assert "alembic" not in out.stdout + out.stderr  # its plugin lines at INFO, shown with verbose=true
     jobs = _job_folders(tmp_path / "out")
     assert [j.name for j in jobs] == ["0", "1"]
     configs = [yaml.safe_load((j / "config.yaml").read_text()) for j in jobs]
@@ -233,3 +236,171 @@ def test_ema_and_early_stopping_train(compose, tmp_path, anime_dir):
     assert any(k.startswith("EarlyStopping") for k in ckpt["callbacks"])
     assert ckpt["epoch"] < 5  # early stopping ended the run before max_epochs
     assert ckpt["global_step"] == result["global_step"]  # last.ckpt still holds the final state
+
+
+# ------------------------------------------------------------------------------------------------ batch limits
+@pytest.mark.parametrize("override,key,value", [
+    ("debug=overfit", "limit_train_batches", 1), ("trainer.limit_train_batches=1", "limit_train_batches", 1),
+    ("trainer.limit_val_batches=3", "limit_val_batches", 3), ("trainer.limit_val_batches=0.5", "limit_val_batches", 0.5),
+    ("trainer.limit_train_batches=1.0", "limit_train_batches", 1.0), ("trainer.fast_dev_run=3", "fast_dev_run", 3),
+    ("debug=fast_dev_run", "fast_dev_run", True)])
+def test_batch_limits_keep_their_type(compose, tmp_path, override, key, value):
+    # Lightning reads an int as a count of batches and a float as a fraction: 1 is one batch, 1.0 all of them
+    from fourd.config import check_train_config
+    from fourd.pipeline.training import trainer_arguments
+
+    cfg = compose("train", [override])
+    check_train_config(cfg)
+    got = trainer_arguments(cfg)[key]
+    assert got == value and type(got) is type(value)
+    assert getattr(build_trainer(cfg, tmp_path, "val/sdf_l1"), "fast_dev_run" if key == "fast_dev_run" else key) \
+        == value
+
+
+@pytest.mark.parametrize("override,match", [
+    ("trainer.limit_train_batches=1.5", "trainer.limit_train_batches=1.5: a float is a fraction"),
+    ("trainer.limit_train_batches=0", "trainer.limit_train_batches=0: must be >= 1"),
+    ("trainer.limit_val_batches=-1", "trainer.limit_val_batches=-1: must be >= 0"),
+    ("trainer.fast_dev_run=-2", "trainer.fast_dev_run=-2: must be true, false or a count"),
+    ("trainer.limit_val_batches=abc", "trainer.limit_val_batches='abc'")])
+def test_batch_limits_out_of_range_name_the_key(compose, override, match):
+    from fourd.config import check_train_config
+
+    with pytest.raises(ConfigError, match=match):
+        check_train_config(compose("train", [override]))
+
+
+def test_debug_overfit_trains_one_batch_per_epoch(compose, tmp_path):
+    cfg = compose("train", ["experiment=smoke", "debug=overfit", "trainer.max_epochs=2", f"output_dir={tmp_path}",
+                            f"paths.data_dir={tmp_path / 'data'}", "logger=csv"])
+    assert train(cfg, tmp_path / "run")["global_step"] == 2  # 2 epochs of 1 batch (the split has 3 batches)
+
+
+@pytest.mark.parametrize("debug", ["fast_dev_run", "overfit", "limit", "profiler"])
+def test_debug_configs_turn_loggers_off_and_write_to_a_debug_folder(compose, tmp_path, debug):
+    cfg = compose("train", [f"debug={debug}"])
+    assert cfg.logger is None and build_loggers(cfg, tmp_path) == []
+    assert "lr_monitor" not in [k for k, v in (cfg.callbacks or {}).items() if v is not None]  # it needs a logger
+    assert Path(cfg.output_dir) == Path(cfg.paths.output_dir) / "debug"
+
+
+def test_debug_limit_runs_a_few_batches_of_a_few_epochs(compose, tmp_path):
+    cfg = compose("train", ["experiment=smoke", "debug=limit", f"paths.output_dir={tmp_path}",
+                            f"paths.data_dir={tmp_path / 'data'}"])
+    result = train(cfg)
+    assert result["global_step"] == 3 * 3 and Path(result["run_dir"]).parent.parent == tmp_path / "debug"
+    assert not (Path(result["run_dir"]) / "tensorboard").exists()
+
+
+# ------------------------------------------------------------------------------------------------------ resume
+def _train_py(args, env):
+    return subprocess.run([sys.executable, "train.py", *map(str, args)], cwd=REPO, capture_output=True, text=True,
+                          timeout=600, env=env)
+
+
+def test_resume_continues_in_its_own_run_folder(tmp_path):
+    """ckpt_path=last (and a run folder) resumes in that run folder: no second folder, the Hydra files of the resume
+    in .hydra/resumed-<time>/, its log appended to the folder's train.log, no "not empty" warning, one TensorBoard
+    hparams session."""
+    import os
+
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "HYDRA_FULL_ERROR": "0", "FOURD_OUTPUT_DIR": str(tmp_path / "out"),
+           "FOURD_DATA_DIR": str(tmp_path / "data")}
+    first = _train_py(["experiment=smoke", "trainer.max_epochs=2", "print_config=false"], env)
+    assert first.returncode == 0, first.stderr[-3000:]
+    runs = tmp_path / "out" / "smoke" / "sdf"
+    (run,) = runs.iterdir()
+    log_before = (run / "train.log").read_text()
+    for ckpt, epochs in (("last", 3), (run, 4)):
+        again = _train_py(["experiment=smoke", f"trainer.max_epochs={epochs}", f"ckpt_path={ckpt}",
+                           "print_config=false"], env)
+        assert again.returncode == 0, again.stderr[-3000:]
+        assert list(runs.iterdir()) == [run]
+        assert "exists and is not empty" not in again.stdout + again.stderr
+    assert (run / ".hydra" / "config.yaml").is_file() and len(list((run / ".hydra").glob("resumed-*"))) == 2
+    log = (run / "train.log").read_text()
+    assert log.startswith(log_before) and log.count("resuming") == 2
+    assert len(list(run.glob("config-resumed-*.yaml"))) == 2
+    sessions = [p for p in (run / "tensorboard").rglob("events.out.tfevents.*")]
+    hparams = 0
+    from tensorboard.backend.event_processing.event_file_loader import EventFileLoader
+
+    for events in sessions:
+        for event in EventFileLoader(str(events)).Load():
+            hparams += any(v.tag == "_hparams_/session_start_info" for v in event.summary.value)
+    assert hparams == 1
+
+
+# ------------------------------------------------------------------------------------------------------ noise
+NOISE = ("litlogger", "LeafSpec", "FLOPs", "Modules in train mode", "%|")
+
+
+@pytest.mark.parametrize("verbose", [False, True])
+def test_quiet_by_default_and_everything_with_verbose(tmp_path, verbose):
+    import os
+
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "HYDRA_FULL_ERROR": "0", "FOURD_OUTPUT_DIR": str(tmp_path / "out"),
+           "FOURD_DATA_DIR": str(tmp_path / "data")}
+    res = _train_py(["experiment=smoke", "trainer.max_epochs=1", "trainer.progress_bar=false", "print_config=false",
+                     f"verbose={str(verbose).lower()}"], env)
+    assert res.returncode == 0, res.stderr[-3000:]
+    text = res.stdout + res.stderr
+    shown = [n for n in NOISE if n in text]
+    if verbose:
+        assert {"FLOPs", "Modules in train mode"} <= set(shown), text[-3000:]  # Lightning's own summary
+    else:
+        assert shown == [], text[-3000:]
+        assert "SDFModule: 28.0 K parameters" in text  # fourd's one-line summary instead
+    done = [line for line in text.splitlines() if "] - done: " in line]
+    assert len(done) == 1 and len(done[0]) < 400
+
+
+def test_frozen_stage1_in_eval_mode_is_expected_anything_else_is_not():
+    import torch.nn as nn
+
+    from fourd.pipeline.quiet import eval_modules_expected
+
+    system = nn.Module()
+    system.stage1, system.prior = nn.Linear(2, 2).eval(), nn.Linear(2, 2)
+    assert eval_modules_expected(system)
+    system.prior.eval()
+    assert not eval_modules_expected(system)
+    assert not eval_modules_expected(nn.Linear(2, 2).eval())
+
+
+def test_checkpoint_paths_of_a_run_are_absolute(compose, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    cfg = compose("train", ["experiment=smoke", "trainer.max_epochs=2", "output_dir=relative_out",
+                            f"paths.data_dir={tmp_path / 'data'}", "logger=csv"])
+    result = train(cfg)
+    assert all(Path(result[k]).is_absolute() and Path(result[k]).is_file() for k in ("last", "best"))
+    assert Path(result["run_dir"]).is_absolute()
+
+
+# ------------------------------------------------------------------------------- tags, config tree, test stage
+def test_tags_reach_the_config_the_loggers_and_wandb(compose, tmp_path, capsys):
+    cfg = compose("train", ["experiment=smoke", "trainer.max_epochs=1", "tags=[baseline,cpu]", "logger=csv",
+                            f"output_dir={tmp_path}", f"paths.data_dir={tmp_path / 'data'}"])
+    assert list(compose("train", ["logger=wandb", "tags=[a,b]"]).logger.wandb.tags) == ["a", "b"]
+    run = Path(train(cfg, tmp_path / "run")["run_dir"])
+    assert yaml.safe_load((run / "config.yaml").read_text())["tags"] == ["baseline", "cpu"]
+    assert "baseline" in str(yaml.safe_load((run / "csv" / "hparams.yaml").read_text())["tags"])
+    # the config tree: saved in the run folder and printed (print_config=true, the default)
+    tree = (run / "config_tree.txt").read_text()
+    assert all(section in tree for section in ("model", "dataset", "trainer", "paths")) and "baseline" in tree
+    assert tree in capsys.readouterr().out
+    with pytest.raises(Exception, match="tags=abc"):  # a bare string is not a list: refused at composition
+        compose("train", ["tags=abc"])
+    with pytest.raises(ConfigError, match=r"tags=\['a', ' '\]: must be a list of non-empty strings"):
+        train(compose("train", ["tags=[a,' ']"]), tmp_path / "bad")
+
+
+def test_test_after_fit_logs_the_test_split_metrics(compose, tmp_path):
+    cfg = compose("train", ["experiment=smoke", "trainer.max_epochs=2", "train.test_after_fit=true", "logger=csv",
+                            f"output_dir={tmp_path}", f"paths.data_dir={tmp_path / 'data'}", "print_config=false"])
+    result = train(cfg, tmp_path / "run")
+    assert set(result["test_metrics"]) >= {"test/sdf_l1"} and result["optimized_metric_name"] == "val/sdf_l1"
+    assert "test/sdf_l1" in (tmp_path / "run" / "csv" / "metrics.csv").read_text().splitlines()[0]
+    assert train(compose("train", ["experiment=smoke", "trainer.max_epochs=1", f"output_dir={tmp_path}",
+                                   f"paths.data_dir={tmp_path / 'data'}", "print_config=false"]),
+                 tmp_path / "run2")["test_metrics"] is None

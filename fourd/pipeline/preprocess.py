@@ -23,6 +23,9 @@ log = logging.getLogger(__name__)
 
 def run(cfg) -> dict:
     """Generate (if configured), preprocess, split, and write a preview strip into the current run folder."""
+    from fourd.pipeline import quiet
+
+    quiet.configure(cfg.get("verbose", False))
     ds = as_dataset_config(cfg.dataset)
     root = preprocess_dataset(ds)
     index = json.loads((root / "index.json").read_text())
@@ -68,8 +71,9 @@ def _run_or_exit(cfg) -> dict:
 def main() -> None:
     import hydra
 
-    import fourd.config  # noqa: F401  (registers the schemas)
+    import fourd.config  # (registers the schemas)
 
+    fourd.config.load_project_env()  # <project>/.env, before the config is composed
     hydra.main(config_path="../../conf", config_name="preprocess", version_base="1.3")(_run_or_exit)()
 
 
