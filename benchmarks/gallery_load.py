@@ -34,7 +34,8 @@ from fourd.data.formats import MeshSequence  # noqa: E402
 from fourd.gallery import write_gallery  # noqa: E402
 from fourd.gallery.browser import Chromium, find_chromium  # noqa: E402
 from fourd.gallery.page import ASSETS  # noqa: E402
-from fourd.pipeline.commands.sample import append_jsonl, write_item  # noqa: E402
+from fourd.pipeline.commands import write_jsonl  # noqa: E402
+from fourd.pipeline.commands.sample import write_item  # noqa: E402
 
 
 def machine() -> str:
@@ -70,7 +71,7 @@ def build_run(out: Path, samples: int, subdiv: int, frames: int) -> None:
     shutil.rmtree(out, ignore_errors=True)
     out.mkdir(parents=True)
     c = SimpleNamespace(subdir="samples", formats=["glb", "npz"], fps=10, preview_frames=6, preview_size=160)
-    made = {}
+    made, records = {}, []
     for i in range(samples):
         name, kind = f"sample_{i:03d}", i % 3
         seq = moving(kind, subdiv, frames)
@@ -85,10 +86,11 @@ def build_run(out: Path, samples: int, subdiv: int, frames: int) -> None:
                 shutil.copyfile(path, files[key])
         latent = out / "samples" / f"{name}_latent.npz"
         np.savez(latent, condition=cond)
-        append_jsonl(out / "samples.jsonl", {
-            "name": name, "condition": f"condition_{kind}", "extract_seconds": 0.0, "total_seconds": 0.0,
-            "error": None, "files": files, "num_vertices": seq.num_vertices, "num_faces": int(len(seq.faces)),
-            "num_frames": frames, "latent_file": str(latent)})
+        records.append({
+            "name": name, "status": "complete", "condition": f"condition_{kind}", "extract_seconds": 0.0,
+            "total_seconds": 0.0, "error": None, "files": files, "num_vertices": seq.num_vertices,
+            "num_faces": int(len(seq.faces)), "num_frames": frames, "latent_file": str(latent)})
+    write_jsonl(out / "samples.jsonl", records)
     stamp.write_text(json.dumps(settings))
 
 
