@@ -90,7 +90,11 @@ def test_two_train_py_runs_started_together_get_two_folders(tmp_path):
     results = [p.communicate(timeout=900) for p in procs]
     assert all(p.returncode == 0 for p in procs), [r[1][-2000:] for r in results]
     runs = [p.parent for p in (out / "sdf").glob("*/config.yaml")]
-    assert len(runs) == 2 and {r.name.rsplit("_", 1)[1] for r in runs} == {"1", "2"}
+    # two folders, each suffixed (every second was taken): _1 and _2 of one second when both started in it, or the
+    # _1 of two seconds when the second run started a second later
+    assert len(runs) == 2 and len(set(runs)) == 2 and all(r.name.rsplit("_", 1)[1] in ("1", "2") for r in runs)
+    if runs[0].name.rsplit("_", 1)[0] == runs[1].name.rsplit("_", 1)[0]:
+        assert {r.name.rsplit("_", 1)[1] for r in runs} == {"1", "2"}
     seeds = sorted(OmegaConf.load(r / "config.yaml").seed for r in runs)
     assert seeds == [0, 1]
 
