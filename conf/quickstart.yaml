@@ -20,8 +20,8 @@ progress_lines: 20 # each stage logs a progress line every max_epochs / progress
 use_checkpoint:
   sdf: last          # val/sdf_l1 (L1 over mostly far-off points) ranks fields poorly (see docs/options.md)
   deformation: best
-  diffusion: best
-  diffusion_conditional: best
+  diffusion: last    # val/loss (the denoising loss of 10 held-out items) ranks stage-2 checkpoints poorly for
+  diffusion_conditional: last  # sampling: its best samples far worse than the last (docs/study.md, 2026-12-18)
 # overrides every stage gets (each stage folder keeps its config tree, config_tree.txt: not printed here)
 common:
   - hardware.threads=2

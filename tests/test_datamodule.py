@@ -162,3 +162,41 @@ def test_in_memory_items_match_the_files_and_read_each_file_once(compose, tmp_pa
     assert sum(p == b.path(0) for p in reads) == 3 + 1  # the plain dataset three times, the kept one once
     full = b.get_arrays(0)
     assert full is not b.get_arrays(0) and set(full) == set(a.get_arrays(0))
+
+
+def test_training_items_of_some_keys_equal_those_of_every_key(compose, tmp_path, anime_dir, dfaust_dir,
+                                                              synthetic_dir):
+    """``train_keys`` (a system's `train_batch_keys`): the training items carry only those keys (with index and
+    name), each equal to the full item's under the same draw; validation items keep every key."""
+    from fourd.data.datamodule import KEYS
+
+    over = overrides_for("deformingthings4d", tmp_path, anime_dir, dfaust_dir, synthetic_dir)
+    full = FourDDataModule(compose("preprocess", over).dataset, progress=False)
+    for keys in (("vertices", "sdf_points", "sdf_values"), ("vertices", "times"), ("occupancy", "input_points")):
+        some = FourDDataModule(compose("preprocess", over).dataset, progress=False, train_keys=keys)
+        torch.manual_seed(3)
+        x = full.dataset("train")[1]
+        torch.manual_seed(3)
+        y = some.dataset("train")[1]
+        assert set(y) == set(keys) | {"index", "name"}, keys
+        for key in keys:
+            assert torch.equal(x[key], y[key]), (keys, key)
+        assert set(KEYS) <= set(some.dataset("val")[0])
+    with pytest.raises(ValueError, match="train_keys.*'sdf'"):
+        FourDDataModule(compose("preprocess", over).dataset, progress=False, train_keys=("sdf",))
+
+
+def test_each_system_trains_on_the_keys_it_names(compose, tmp_path, anime_dir, dfaust_dir, synthetic_dir):
+    """A training step of the SDF and the deformation systems on a batch of only their `train_batch_keys` runs."""
+    from fourd.pipeline.training import build_datamodule, build_module
+
+    base = overrides_for("deformingthings4d", tmp_path, anime_dir, dfaust_dir, synthetic_dir) + ["smoke=tiny"]
+    for model, keys in (("sdf", {"vertices", "sdf_points", "sdf_values"}), ("deformation", {"vertices", "times"})):
+        cfg = compose("train", base + [f"model={model}"])
+        module = build_module(cfg)
+        dm = build_datamodule(cfg, module)
+        batch = next(iter(dm.train_dataloader()))
+        assert set(batch) == keys | {"index", "name"}, model
+        parts = module.losses(batch)
+        parts = parts[0] if isinstance(parts, tuple) else parts  # the deformation's: (parts, its outputs)
+        assert torch.isfinite(parts["loss"]), model

@@ -95,8 +95,8 @@ def test_use_checkpoint_reads_each_stage_choice_and_refuses_bad_ones():
     from fourd.pipeline.quickstart import use_checkpoints
 
     cfg = OmegaConf.load(QUICKSTART)
-    assert use_checkpoints(cfg) == {"sdf": "last", "deformation": "best", "diffusion": "best",
-                                    "diffusion_conditional": "best"}
+    assert use_checkpoints(cfg) == {"sdf": "last", "deformation": "best", "diffusion": "last",
+                                    "diffusion_conditional": "last"}
     assert use_checkpoints(OmegaConf.create({})) == {stage: "best" for stage in STAGES}
     with pytest.raises(ValueError, match="unknown stage"):
         use_checkpoints(OmegaConf.create({"use_checkpoint": {"sdff": "last"}}))

@@ -4,6 +4,9 @@
 # same out) to the run folder.
 name: generation_metrics
 checkpoint: ???           # stage-2 diffusion run folder or .ckpt
+# in a run folder: last | best (val/loss, the denoising loss on the val items, ranks stage-2 checkpoints poorly for
+# sampling: docs/study.md, 2026-12-18: stage 2's checkpoint and length)
+prefer: last
 split: test
 # "checkpoint": the dataset config stored in the checkpoint (the split the model was trained beside);
 # "config": this run's dataset group (dataset=... on the command line)

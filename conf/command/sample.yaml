@@ -1,8 +1,8 @@
 # Generate 4D shapes from a stage-2 checkpoint (paper Sec. 3.2, Eq. 6): unconditional, or conditioned on point clouds
 # when the checkpoint was trained with task=pointcloud_conditional (the checkpoint decides).
 name: sample
-checkpoint: ???           # diffusion run folder (its checkpoints/best-*.ckpt, else last.ckpt) or a .ckpt file
-prefer: best              # in a run folder: best | last
+checkpoint: ???           # diffusion run folder or a .ckpt file
+prefer: last              # in a run folder: last | best (its val/loss ranks stage-2 checkpoints poorly for sampling)
 num_samples: 4            # per condition when conditional
 batch_size: 4             # latents sampled together; batch b uses seed + b
 num_frames: 16            # any T: frames at t = linspace(0, 1, T)

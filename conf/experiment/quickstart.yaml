@@ -14,6 +14,8 @@ model:
     encoder_blocks: 3
     encoder_unet: false
     encoder_reduce: mean      # faster than max pooling on CPU
+trainer:
+  last_every_n_epochs: 10      # last.ckpt every 10 epochs (and at the end), not at every one of a few seconds
 dataset:
   batch_size: 8
   in_memory: true              # the 192 items read once, not at every access (fourd/config.py)

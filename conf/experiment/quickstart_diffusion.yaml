@@ -19,8 +19,10 @@ model:
 dataset:
   batch_size: 16
 trainer:
-  max_epochs: 400              # 4,000 steps
+  max_epochs: 200              # 2,000 steps: the samples of epoch 200 score as well as those of 400 (MMD / COV / 1-NNA,
+                               # docs/study.md, 2026-12-18: stage 2's length and checkpoint)
   val_every_n_epochs: 50
+  last_every_n_epochs: 10
 callbacks:
   diffusion_samples:
     every_n_epochs: 1          # previews at every validation pass

@@ -27,6 +27,7 @@ model:
     _target_: torch.optim.Adam
     _partial_: true
     lr: 1.0e-4
+    fused: true              # one kernel for the whole update (CPU and CUDA): the same Adam, faster (docs/training.md)
   scheduler:
     _target_: torch.optim.lr_scheduler.StepLR
     _partial_: true

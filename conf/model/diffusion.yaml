@@ -44,6 +44,7 @@ model:
     _target_: torch.optim.Adam
     _partial_: true
     lr: 1.0e-5
+    fused: true              # one kernel for the whole update (CPU and CUDA): the same Adam, faster (docs/training.md)
   scheduler: null
 dataset:
   batch_size: 16

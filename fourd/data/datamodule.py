@@ -20,6 +20,10 @@ key                    shape / dtype           read by
 Stage 2 (``latents=<file>``) reads latents encoded by the frozen stage-1 networks instead: batches are
 ``{"latent": (B, D) float32 z = [s | m], "condition_points": (B, C, 3), "index", "name"}``.
 
+The training loader can be asked for some keys only (``train_keys``, the system's `train_batch_keys`): the SDF
+stage's training batches then skip the deformation's and the validation's arrays. ``index`` and ``name`` are always
+there.
+
 Training draws a new random subset of SDF and occupancy points at every access; validation and test use a fixed
 subset per item.
 """
@@ -29,7 +33,7 @@ from __future__ import annotations
 import json
 import zlib
 from pathlib import Path
-from typing import Dict, List, Optional
+from typing import Dict, List, Optional, Sequence
 
 import lightning as L
 import numpy as np
@@ -43,14 +47,31 @@ from fourd.data.preprocess import as_dataset_config, cache_root, load_item, prep
 from fourd.data.split import load_or_make_split
 
 SPLITS = ("train", "val", "test")
+#: the array keys of an item (the module docstring's table), in the order they are drawn
+KEYS = ("sdf_points", "sdf_values", "vertices", "times", "condition_points", "input_points", "occupancy_points",
+        "occupancy")
+
+
+def check_keys(keys, where: str) -> Optional[tuple]:
+    """``keys`` as a tuple of item keys (`KEYS`), or None for all; an unknown one is a ValueError naming ``where``."""
+    if keys is None:
+        return None
+    keys = tuple(keys)
+    unknown = [k for k in keys if k not in KEYS]
+    if unknown:
+        raise ValueError(f"{where}: unknown batch key(s) {unknown}; the keys are {list(KEYS)}")
+    return keys
 
 
 class FourDDataset(Dataset):
     """Items of one split of a preprocessed cache (see the module docstring for the keys)."""
 
     def __init__(self, items_dir, names: List[str], *, sdf_points: int, occupancy_points: int, train: bool, seed: int = 0,
-                 preprocess: Optional[PreprocessConfig] = None, in_memory: bool = False):
+                 preprocess: Optional[PreprocessConfig] = None, in_memory: bool = False,
+                 keys: Optional[Sequence[str]] = None):
         self.items_dir = Path(items_dir)
+        #: the array keys each item carries (`KEYS`; None: all of them)
+        self.keys = set(check_keys(keys, "FourDDataset keys") or KEYS)
         self.in_memory = bool(in_memory)  # keep each item's arrays after its first read (per DataLoader worker)
         self._items: Dict[int, Dict[str, np.ndarray]] = {}
         self.preprocess = preprocess  # when given, every loaded item is checked against its shapes
@@ -85,25 +106,27 @@ class FourDDataset(Dataset):
     def __getitem__(self, index: int) -> Dict[str, object]:
         item = self._load(index)
         rng = self._rng(index)
-        vi = item["vertex_indices"]
-        sdf_p, sdf_v = item["sdf_points"], item["sdf_values"]  # (S, P, 3), (S, P)
-        sel = self._subset(sdf_p.shape[1], self.sdf_points, rng)
-        sdf_p, sdf_v = sdf_p[:, sel], sdf_v[:, sel]
-        if sdf_p.shape[0] == 1:
-            sdf_p, sdf_v = sdf_p[0], sdf_v[0]
+        keys, out = self.keys, {}
+        # both draws are made whatever the keys, so that an item of some keys equals the full item under one seed
+        sel = self._subset(item["sdf_points"].shape[1], self.sdf_points, rng)
         occ_sel = self._subset(item["occupancy_points"].shape[1], self.occupancy_points, rng)
-        return {
-            "sdf_points": torch.from_numpy(np.ascontiguousarray(sdf_p)),
-            "sdf_values": torch.from_numpy(np.ascontiguousarray(sdf_v)),
-            "vertices": torch.from_numpy(np.ascontiguousarray(item["mesh_vertices"][:, vi])),
-            "times": torch.from_numpy(item["times"]),
-            "condition_points": torch.from_numpy(item["condition_points"]),
-            "input_points": torch.from_numpy(item["input_points"]),
-            "occupancy_points": torch.from_numpy(np.ascontiguousarray(item["occupancy_points"][:, occ_sel])),
-            "occupancy": torch.from_numpy(item["occupancy"][:, occ_sel].astype(np.float32)),
-            "index": index,
-            "name": self.names[index],
-        }
+        if keys & {"sdf_points", "sdf_values"}:
+            sdf_p, sdf_v = item["sdf_points"][:, sel], item["sdf_values"][:, sel]  # (S, P, 3), (S, P)
+            if sdf_p.shape[0] == 1:
+                sdf_p, sdf_v = sdf_p[0], sdf_v[0]
+            out["sdf_points"] = torch.from_numpy(np.ascontiguousarray(sdf_p))
+            out["sdf_values"] = torch.from_numpy(np.ascontiguousarray(sdf_v))
+        if "vertices" in keys:
+            out["vertices"] = torch.from_numpy(np.ascontiguousarray(item["mesh_vertices"][:, item["vertex_indices"]]))
+        for key in ("times", "condition_points", "input_points"):
+            if key in keys:
+                out[key] = torch.from_numpy(item[key])
+        if keys & {"occupancy_points", "occupancy"}:
+            out["occupancy_points"] = torch.from_numpy(np.ascontiguousarray(item["occupancy_points"][:, occ_sel]))
+            out["occupancy"] = torch.from_numpy(item["occupancy"][:, occ_sel].astype(np.float32))
+        out = {k: v for k, v in out.items() if k in keys}
+        out.update(index=index, name=self.names[index])
+        return out
 
     def get_mesh(self, index: int) -> MeshSequence:
         """The full normalised mesh sequence of item ``index`` (every vertex, the shared faces)."""
@@ -145,8 +168,10 @@ class FourDDataModule(L.LightningDataModule):
     ``dataset``: a `fourd.config.DatasetConfig`, or a DictConfig / dict with its keys.
     """
 
-    def __init__(self, dataset, *, seed: int = 0, progress: bool = True, latents: Optional[str] = None):
+    def __init__(self, dataset, *, seed: int = 0, progress: bool = True, latents: Optional[str] = None,
+                 train_keys: Optional[Sequence[str]] = None):
         super().__init__()
+        self.train_keys = check_keys(train_keys, "FourDDataModule train_keys")  # the training loader's keys
         self.cfg = as_dataset_config(dataset)
         self.seed = seed
         self.progress = progress
@@ -183,6 +208,7 @@ class FourDDataModule(L.LightningDataModule):
                 seed=self.seed,
                 preprocess=self.cfg.preprocess,
                 in_memory=self.cfg.in_memory,
+                keys=self.train_keys if part == "train" else None,
             )
 
     def _setup_latents(self, root: Path) -> None:

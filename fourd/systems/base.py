@@ -50,6 +50,15 @@ class BaseModule(L.LightningModule):
                 "the last good checkpoint is kept. Lower the learning rate or check the data."
             )
 
+    def train_batch_keys(self) -> Optional[tuple]:
+        """The batch keys (`fourd.data.datamodule`) a training step reads, so that the training loader builds only
+        those; None: every key. Validation and test batches always carry every key (the mesh callbacks read them)."""
+        return None
+
+    def datamodule_kwargs(self) -> Dict[str, Any]:
+        """Keyword arguments of `fourd.data.datamodule.FourDDataModule` this system's training needs."""
+        return {"train_keys": self.train_batch_keys()}
+
     def set_run_config(self, config: Dict[str, Any]) -> None:
         """The full run config (plain containers): stored in every checkpoint, its ``model`` section as the
         module's hyperparameters (``hparams``, ``hyper_parameters`` in the checkpoint)."""

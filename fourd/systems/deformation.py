@@ -86,6 +86,9 @@ class DeformationModule(BaseModule):
         self.teacher_weight, self.closed_form_sweeps = float(teacher_weight), int(closed_form_sweeps)
         self.rig_through = rig_through
 
+    def train_batch_keys(self) -> tuple:
+        return tuple(dict.fromkeys(("vertices", "times", self.input_key)))
+
     def augmented(self, batch: Dict[str, torch.Tensor]) -> Dict[str, torch.Tensor]:
         """In training with ``augment_mirror``: a copy of the batch whose vertex tracks (and motion points) are each
         mirrored by the sequence's own draw; else the batch itself."""

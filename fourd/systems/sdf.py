@@ -68,6 +68,9 @@ class SDFModule(BaseModule):
             raise ValueError(f"bypass_share must be in [0, 1), got {self.bypass_share}")
         return int(round(self.bypass_share * num_points))
 
+    def train_batch_keys(self) -> tuple:
+        return (self.input_key, "sdf_points", "sdf_values")
+
     def losses(self, batch: Dict[str, torch.Tensor]) -> Dict[str, torch.Tensor]:
         v0, query, target = batch[self.input_key][:, 0], batch["sdf_points"], batch["sdf_values"]  # (B, V, 3), (B, P, 3), (B, P)
         bypass = self.bypass_points(query.shape[1])

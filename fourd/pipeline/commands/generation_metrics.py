@@ -44,6 +44,7 @@ def check(cfg) -> None:
     check_count("command.chunk_size", c.chunk_size, optional=True)
     check_count("command.max_elements", c.max_elements, optional=True)
     check_choice("command.method", c.method, ("hierarchical", "dense"))
+    check_choice("command.prefer", c.prefer, ("best", "last"))
     check_choice("command.normalization", c.normalization, NORMALIZATIONS)
     check_choice("command.backend", c.backend, ("auto", "kdtree", "matmul"))
     check_sampler_overrides(cfg)
@@ -52,7 +53,7 @@ def check(cfg) -> None:
 def run(cfg, run_dir: Path) -> dict:
     c = cfg.command
     device = command_device(cfg)
-    module = LatentDiffusionModule.load_from_checkpoint(c.checkpoint, map_location=device)
+    module = LatentDiffusionModule.load_from_checkpoint(c.checkpoint, map_location=device, prefer=c.prefer)
     sampler = {k: v for k, v in OmegaConf.to_container(c.sampler, resolve=True).items() if v is not None} \
         if c.sampler is not None else {}
     check_sampler({**module.sampler, **sampler}, module.diffusion, "command.sampler" if sampler else
