@@ -129,7 +129,8 @@ def test_thousands_of_best_checkpoints_give_a_short_line(tiny_checkpoints, compo
     ck.mkdir(parents=True)
     for i in range(3000):
         (ck / f"best-{i:04d}.ckpt").touch()
-    cfg = compose("evaluate", ["command=sample", f"command.checkpoint={ck.parent}"])
+    cfg = compose("evaluate", ["command=sample", f"command.checkpoint={ck.parent}",
+                                  "command.prefer=best"])
     code, line = _exit(capsys, run_command, cfg, tmp_path / "run")
     assert code == 1 and "3000 best checkpoints" in line and "and 2997 more" in line and len(line) < 400, line
 
