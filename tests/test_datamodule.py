@@ -1,5 +1,7 @@
 """FourDDataModule yields the documented keys and shapes for every dataset x task, through the Hydra configs."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -200,3 +202,32 @@ def test_each_system_trains_on_the_keys_it_names(compose, tmp_path, anime_dir, d
         parts = module.losses(batch)
         parts = parts[0] if isinstance(parts, tuple) else parts  # the deformation's: (parts, its outputs)
         assert torch.isfinite(parts["loss"]), model
+
+
+def test_preprocessing_workers_that_cannot_start_are_an_error_not_a_hang(compose, tmp_path, anime_dir, dfaust_dir,
+                                                                         synthetic_dir):
+    """A script read from stdin cannot be imported again by a spawned worker, so every worker dies at start-up: the
+    run stops with one error naming dataset.preprocess_workers (a multiprocessing.Pool would start new workers for
+    ever), and the same run with one worker preprocesses."""
+    import json
+    import subprocess
+    import sys
+
+    over = overrides_for("deformingthings4d", tmp_path, anime_dir, dfaust_dir, synthetic_dir)
+    script = (
+        "import json, sys\n"
+        "from hydra import compose, initialize_config_dir\n"
+        "from fourd.data.preprocess import preprocess_dataset\n"
+        f"over = json.loads({json.dumps(json.dumps(over))})\n"
+        "with initialize_config_dir(sys.argv[1], version_base='1.3'):\n"
+        "    cfg = compose('preprocess', over + sys.argv[2:])\n"
+        "preprocess_dataset(cfg.dataset, progress=False)\n"
+    )
+    conf = str(Path(__file__).resolve().parents[1] / "conf")
+    run = subprocess.run([sys.executable, "-", conf, "dataset.preprocess_workers=2"], input=script, text=True,
+                         capture_output=True, timeout=300)
+    assert run.returncode != 0 and "dataset.preprocess_workers=2" in run.stderr, run.stderr[-2000:]
+    assert "preprocessing worker process died" in run.stderr
+    run = subprocess.run([sys.executable, "-", conf, "dataset.preprocess_workers=1"], input=script, text=True,
+                         capture_output=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-2000:]

@@ -545,6 +545,28 @@ def _worker(args):
     return process_sequence(*args)
 
 
+def _in_workers(jobs, workers: int, bar) -> List[dict]:
+    """`_worker` over ``jobs`` in ``workers`` spawned processes, results as they finish. A worker that dies (killed,
+    out of memory, or unable to start: a main script read from stdin cannot be imported again) is a `ConfigError` on
+    ``dataset.preprocess_workers``, not a pool that starts new workers for ever; the items already written stay."""
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures.process import BrokenProcessPool
+
+    results = []
+    with ProcessPoolExecutor(min(workers, len(jobs)), mp_context=mp.get_context("spawn")) as pool:
+        futures = [pool.submit(_worker, job) for job in jobs]
+        try:
+            for future in as_completed(futures):
+                results.append(future.result())
+                bar.update()
+        except BrokenProcessPool as exc:
+            raise ConfigError("dataset.preprocess_workers", workers,
+                              f"a preprocessing worker process died ({exc}); {len(results)} of {len(jobs)} "
+                              "sequences were written and are kept. Run from a script file, or set "
+                              "dataset.preprocess_workers=1") from None
+    return results
+
+
 class _CacheLock:
     """An exclusive ``flock`` on ``<root>/.lock`` for one preprocessing run; a second run waits for the first."""
 
@@ -626,11 +648,7 @@ def _preprocess_locked(ds: DatasetConfig, root: Path, items_dir: Path, progress:
         bar = tqdm(total=len(jobs), desc=f"preprocess {ds.name}", unit="seq",
                    disable=not progress or not sys.stderr.isatty())
         if ds.preprocess_workers > 1 and len(jobs) > 1:
-            ctx = mp.get_context("spawn")
-            with ctx.Pool(min(ds.preprocess_workers, len(jobs))) as pool:
-                for res in pool.imap_unordered(_worker, jobs):
-                    results.append(res)
-                    bar.update()
+            results.extend(_in_workers(jobs, ds.preprocess_workers, bar))
         else:
             for job in jobs:
                 results.append(_worker(job))
