@@ -184,6 +184,9 @@ def test_training_items_of_some_keys_equal_those_of_every_key(compose, tmp_path,
         for key in keys:
             assert torch.equal(x[key], y[key]), (keys, key)
         assert set(KEYS) <= set(some.dataset("val")[0])
+    torch.manual_seed(3)
+    bare = FourDDataModule(compose("preprocess", over).dataset, progress=False, train_keys=()).dataset("train")[1]
+    assert set(bare) == {"index", "name"}
     with pytest.raises(ValueError, match="train_keys.*'sdf'"):
         FourDDataModule(compose("preprocess", over).dataset, progress=False, train_keys=("sdf",))
 

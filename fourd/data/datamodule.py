@@ -71,7 +71,8 @@ class FourDDataset(Dataset):
                  keys: Optional[Sequence[str]] = None):
         self.items_dir = Path(items_dir)
         #: the array keys each item carries (`KEYS`; None: all of them)
-        self.keys = set(check_keys(keys, "FourDDataset keys") or KEYS)
+        checked = check_keys(keys, "FourDDataset keys")
+        self.keys = set(KEYS if checked is None else checked)  # () is no array key, not every one
         self.in_memory = bool(in_memory)  # keep each item's arrays after its first read (per DataLoader worker)
         self._items: Dict[int, Dict[str, np.ndarray]] = {}
         self.preprocess = preprocess  # when given, every loaded item is checked against its shapes

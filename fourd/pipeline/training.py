@@ -176,7 +176,7 @@ def fresh_optimizers(module: L.LightningModule) -> tuple:
 def build_datamodule(cfg: DictConfig, module: L.LightningModule) -> L.LightningDataModule:
     from fourd.data.datamodule import FourDDataModule
 
-    kwargs = module.datamodule_kwargs() if hasattr(module, "datamodule_kwargs") else {}  # (fourd's BaseModule)
+    kwargs = module.datamodule_kwargs() if hasattr(module, "datamodule_kwargs") else {}
     return FourDDataModule(cfg.dataset, seed=cfg.seed, **kwargs)
 
 
